@@ -1,0 +1,187 @@
+//! TOML configuration into typed structs.
+//!
+//! Every service has one config struct with `#[serde(default, deny_unknown_fields)]`, so a
+//! missing file section means defaults and a typo is an error, never silently ignored.
+//! Errors name the file, the line and column, and the dotted key.
+
+use serde::de::DeserializeOwned;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+/// A value that parsed but makes no sense (negative distance, zero limit, …).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Invalid {
+    /// Dotted key, e.g. `limits.v_max_mps`.
+    pub key: String,
+    pub reason: String,
+}
+
+impl Invalid {
+    pub fn new(key: impl Into<String>, reason: impl Into<String>) -> Self {
+        Self { key: key.into(), reason: reason.into() }
+    }
+}
+
+/// Why a configuration could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{file}: cannot read the config file: {source}")]
+    Read { file: PathBuf, source: std::io::Error },
+    #[error("{file}:{line}:{column}: key `{key}`: {message}")]
+    Parse { file: PathBuf, line: usize, column: usize, key: String, message: String },
+    #[error("{file}: key `{key}`: {reason}")]
+    Invalid { file: PathBuf, key: String, reason: String },
+}
+
+/// A configuration: defaults for everything, plus the checks serde cannot express.
+pub trait Config: DeserializeOwned + Default {
+    fn validate(&self) -> Result<(), Invalid>;
+}
+
+/// Loads `path`, or the defaults when `path` is `None`; validated either way.
+pub fn load<T: Config>(path: Option<&Path>) -> Result<T, ConfigError> {
+    let Some(path) = path else {
+        let value = T::default();
+        return check(value, Path::new("<defaults>"));
+    };
+    let text = std::fs::read_to_string(path)
+        .map_err(|source| ConfigError::Read { file: path.to_owned(), source })?;
+    parse(&text, path)
+}
+
+/// Parses `text` (whose origin, for messages, is `file`) and validates it.
+pub fn parse<T: Config>(text: &str, file: &Path) -> Result<T, ConfigError> {
+    let de = toml::Deserializer::new(text);
+    let value: T = serde_path_to_error::deserialize(de).map_err(|e| {
+        let key = match e.path().to_string() {
+            k if k == "." => "<top level>".to_owned(),
+            k => k,
+        };
+        let inner = e.into_inner();
+        let (line, column) = inner.span().map(|s| line_column(text, s.start)).unwrap_or((1, 1));
+        ConfigError::Parse {
+            file: file.to_owned(),
+            line,
+            column,
+            key,
+            message: inner.message().trim().to_owned(),
+        }
+    })?;
+    check(value, file)
+}
+
+fn check<T: Config>(value: T, file: &Path) -> Result<T, ConfigError> {
+    value.validate().map_err(|Invalid { key, reason }| ConfigError::Invalid {
+        file: file.to_owned(),
+        key,
+        reason,
+    })?;
+    Ok(value)
+}
+
+fn line_column(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let column = before.rfind('\n').map_or(before.len(), |nl| before.len() - nl - 1) + 1;
+    (line, column)
+}
+
+/// Helpers for `Config::validate` implementations.
+pub fn positive(key: &str, v: f64) -> Result<(), Invalid> {
+    if v.is_finite() && v > 0.0 { Ok(()) } else { Err(Invalid::new(key, format!("must be > 0, got {v}"))) }
+}
+
+pub fn non_negative(key: &str, v: f64) -> Result<(), Invalid> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(Invalid::new(key, format!("must be ≥ 0, got {v}")))
+    }
+}
+
+pub fn in_range(key: &str, v: f64, min: f64, max: f64) -> Result<(), Invalid> {
+    if v.is_finite() && (min..=max).contains(&v) {
+        Ok(())
+    } else {
+        Err(Invalid::new(key, format!("must be in [{min}, {max}], got {v}")))
+    }
+}
+
+impl fmt::Display for Invalid {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "key `{}`: {}", self.key, self.reason)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde::Deserialize;
+
+    #[derive(Debug, Deserialize, PartialEq)]
+    #[serde(default, deny_unknown_fields)]
+    struct Limits {
+        v_max_mps: f64,
+        deadline_ms: u64,
+    }
+    impl Default for Limits {
+        fn default() -> Self {
+            Self { v_max_mps: 0.15, deadline_ms: 100 }
+        }
+    }
+
+    #[derive(Debug, Default, Deserialize, PartialEq)]
+    #[serde(default, deny_unknown_fields)]
+    struct Cfg {
+        limits: Limits,
+        name: String,
+    }
+    impl Config for Cfg {
+        fn validate(&self) -> Result<(), Invalid> {
+            positive("limits.v_max_mps", self.limits.v_max_mps)
+        }
+    }
+
+    fn p(text: &str) -> Result<Cfg, ConfigError> {
+        parse(text, Path::new("svc.toml"))
+    }
+
+    #[test]
+    fn defaults_fill_what_is_missing() {
+        let c = p("[limits]\ndeadline_ms = 50\n").unwrap();
+        assert_eq!(c.limits, Limits { v_max_mps: 0.15, deadline_ms: 50 });
+        assert_eq!(load::<Cfg>(None).unwrap(), Cfg::default());
+    }
+
+    #[test]
+    fn wrong_type_names_file_line_and_key() {
+        let e = p("name = \"x\"\n[limits]\ndeadline_ms = \"soon\"\n").unwrap_err().to_string();
+        assert!(e.starts_with("svc.toml:3:"), "{e}");
+        assert!(e.contains("limits.deadline_ms"), "{e}");
+    }
+
+    #[test]
+    fn unknown_key_is_an_error() {
+        let e = p("[limits]\nv_maxx = 1.0\n").unwrap_err().to_string();
+        assert!(e.contains("svc.toml:2:"), "{e}");
+        assert!(e.contains("v_maxx"), "{e}");
+    }
+
+    #[test]
+    fn impossible_value_names_key() {
+        let e = p("[limits]\nv_max_mps = 0.0\n").unwrap_err().to_string();
+        assert_eq!(e, "svc.toml: key `limits.v_max_mps`: must be > 0, got 0");
+    }
+
+    #[test]
+    fn missing_file_names_file() {
+        let e = load::<Cfg>(Some(Path::new("/nonexistent/safenav.toml"))).unwrap_err();
+        assert!(e.to_string().starts_with("/nonexistent/safenav.toml: cannot read"), "{e}");
+    }
+
+    #[test]
+    fn malformed_toml_names_line() {
+        let e = p("name = \"x\"\n[limits\n").unwrap_err().to_string();
+        assert!(e.starts_with("svc.toml:2:"), "{e}");
+    }
+}

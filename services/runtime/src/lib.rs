@@ -1,0 +1,40 @@
+//! # safenav-runtime
+//!
+//! What every safenav service process shares, so that each `main.rs` is only wiring:
+//!
+//! - [`ipc`]: typed iceoryx2 ports. A [`ipc::Publisher`] stamps the header, sends and
+//!   notifies; a [`ipc::Subscriber`] validates every sample (content and sequence) before the
+//!   service sees it and logs what it rejects. [`ipc::Domain`] isolates parallel stacks
+//!   (tests) by giving each its own iceoryx2 prefix.
+//! - [`service::Runtime`]: start-up (logging, signals, node with dead-node cleanup, health
+//!   publisher), an event loop on an iceoryx2 WaitSet (no sleep-polling), 1 Hz health,
+//!   systemd `READY`/`WATCHDOG`/`STATUS`, clean exit on SIGTERM/SIGINT.
+//! - [`config`]: TOML into typed structs with defaults; errors name the file, line and key.
+//! - [`shutdown`]: the one signal mechanism (signal-hook), visible to the WaitSet.
+//! - [`exit`]: exit codes that mean something.
+
+pub mod config;
+pub mod ipc;
+pub mod logging;
+pub mod service;
+pub mod shutdown;
+pub mod systemd;
+
+pub use iceoryx2;
+pub use ipc_types;
+
+/// Process exit codes (sysexits.h where one fits), the same for every safenav binary.
+pub mod exit {
+    /// Clean shutdown (including on SIGTERM / SIGINT).
+    pub const OK: i32 = 0;
+    /// A runtime failure not covered below.
+    pub const FAILURE: i32 = 1;
+    /// Bad command line (clap's own code).
+    pub const USAGE: i32 = 2;
+    /// A required service or device is unavailable (IPC could not be set up, device gone).
+    pub const UNAVAILABLE: i32 = 69;
+    /// An internal error: a bug.
+    pub const SOFTWARE: i32 = 70;
+    /// Configuration file missing, malformed or invalid.
+    pub const CONFIG: i32 = 78;
+}

@@ -1,0 +1,278 @@
+//! The service skeleton every safenav process runs on.
+//!
+//! ```text
+//! let mut rt = Runtime::start(Producer::Ekf, &args.common)?;   // logging, signals, node, health
+//! let mut imu = rt.ipc().subscriber::<ImuSample>()?;
+//! let ws = rt.ipc().waitset()?;
+//! let imu_guard = ws.attach_notification(imu.listener())?;
+//! rt.ready();                                                    // READY=1
+//! let exit = rt.run(&ws, |id, stats| { … CallbackProgression::Continue })?;
+//! ```
+//!
+//! [`Runtime::run`] sleeps in the WaitSet until an attachment fires, a signal arrives, or
+//! the next health / systemd-watchdog instant; it returns on SIGTERM/SIGINT. Because the
+//! systemd watchdog ping comes from this loop, a hung callback (not just a dead process) is
+//! caught by `WatchdogSec=`.
+
+use crate::ipc::{Domain, Ipc, IpcError, Publisher, Received, Svc};
+use crate::shutdown::Shutdown;
+use crate::{logging, systemd};
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use ipc_types::{Health, HealthState, Producer};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// Options every service binary accepts.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CommonArgs {
+    /// TOML configuration file; defaults apply to everything it does not set.
+    #[arg(long, env = "SAFENAV_CONFIG")]
+    pub config: Option<PathBuf>,
+    /// iceoryx2 domain: processes of one stack share it, parallel stacks must not.
+    #[arg(long, env = Domain::ENV, default_value = Domain::DEFAULT)]
+    pub domain: String,
+    /// Log filter (tracing EnvFilter syntax), e.g. `info` or `debug,iceoryx2=warn`.
+    #[arg(long, env = "SAFENAV_LOG")]
+    pub log: Option<String>,
+}
+
+/// Why a service's start-up failed; maps to an exit code.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    #[error("{0}")]
+    Config(#[from] crate::config::ConfigError),
+    #[error("{0}")]
+    Ipc(#[from] IpcError),
+    #[error("installing signal handlers: {0}")]
+    Signals(std::io::Error),
+}
+
+impl StartError {
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            StartError::Config(_) => crate::exit::CONFIG,
+            StartError::Ipc(_) => crate::exit::UNAVAILABLE,
+            StartError::Signals(_) => crate::exit::SOFTWARE,
+        }
+    }
+}
+
+/// Counters that end up in the service's [`Health`] message.
+#[derive(Debug, Default, Clone)]
+pub struct Stats {
+    pub messages_in: u64,
+    pub messages_out: u64,
+    pub rejected_in: u64,
+    pub errors: u64,
+    /// Service-specific, documented by each service.
+    pub counters: [u64; 4],
+    pub last_error: String,
+    pub state: Option<HealthState>,
+}
+
+impl Stats {
+    pub fn count(&mut self, r: &Received) {
+        self.messages_in += r.accepted as u64;
+        self.rejected_in += r.rejected as u64;
+    }
+
+    /// Records an error (also logged by the caller).
+    pub fn error(&mut self, text: impl Into<String>) {
+        self.errors += 1;
+        self.last_error = text.into();
+    }
+}
+
+/// How [`Runtime::run`] ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Exit {
+    /// SIGTERM or SIGINT.
+    Signal(i32),
+    /// The callback returned [`CallbackProgression::Stop`].
+    Stopped,
+}
+
+pub struct Runtime {
+    producer: Producer,
+    ipc: Ipc,
+    shutdown: std::rc::Rc<Shutdown>,
+    health: Publisher<Health>,
+    pub stats: Stats,
+    started: Instant,
+    loops: u64,
+    health_period: Duration,
+    next_health: Instant,
+    watchdog_period: Option<Duration>,
+    next_watchdog: Instant,
+}
+
+impl Runtime {
+    /// Logging, signal handlers, the iceoryx2 node (with dead-node cleanup) and the health
+    /// publisher. The node is named after the producer (`ekf`, `nmpc`, …).
+    pub fn start(producer: Producer, args: &CommonArgs) -> Result<Self, StartError> {
+        Self::start_named(producer, producer.as_str(), args)
+    }
+
+    pub fn start_named(producer: Producer, name: &str, args: &CommonArgs) -> Result<Self, StartError> {
+        logging::init(name, args.log.as_deref());
+        let shutdown = std::rc::Rc::new(Shutdown::install().map_err(StartError::Signals)?);
+        let domain = Domain::new(&args.domain)?;
+        let ipc = Ipc::open(name, &domain)?;
+        let health = ipc.publisher::<Health>(producer)?;
+        let now = Instant::now();
+        // Ping systemd at half its timeout, as sd_watchdog_enabled(3) recommends.
+        let watchdog_period = systemd::watchdog_timeout().map(|t| t / 2);
+        tracing::info!(domain = domain.name(), pid = std::process::id(), "{name} starting");
+        let mut rt = Self {
+            producer,
+            ipc,
+            shutdown,
+            health,
+            stats: Stats { state: Some(HealthState::Starting), ..Stats::default() },
+            started: now,
+            loops: 0,
+            health_period: Duration::from_secs(1),
+            next_health: now,
+            watchdog_period,
+            next_watchdog: now,
+        };
+        rt.publish_health();
+        Ok(rt)
+    }
+
+    pub fn ipc(&self) -> &Ipc {
+        &self.ipc
+    }
+
+    pub fn producer(&self) -> Producer {
+        self.producer
+    }
+
+    /// A shutdown was requested (for loops that do not use [`run`](Self::run)).
+    pub fn shutdown_requested(&self) -> Option<i32> {
+        self.shutdown.requested()
+    }
+
+    /// Ports are open: tell systemd and the health topic.
+    pub fn ready(&mut self) {
+        systemd::ready();
+        self.set_state(HealthState::Ok);
+        tracing::info!("{} ready", self.producer);
+    }
+
+    /// Changes the health state; published at once when it differs.
+    pub fn set_state(&mut self, state: HealthState) {
+        if self.stats.state != Some(state) {
+            self.stats.state = Some(state);
+            systemd::status(state.as_str());
+            self.publish_health();
+        }
+    }
+
+    /// Runs the event loop until SIGTERM/SIGINT or the callback stops it.
+    pub fn run<F>(&mut self, ws: &WaitSet<Svc>, mut on_event: F) -> Result<Exit, IpcError>
+    where
+        F: FnMut(WaitSetAttachmentId<Svc>, &mut Stats) -> CallbackProgression,
+    {
+        // A local handle: the guard borrows it, not `self`, which `periodic` needs.
+        let shutdown = self.shutdown.clone();
+        let signals = ws
+            .attach_notification(&*shutdown)
+            .map_err(|e| IpcError { what: "attaching the signal socket".into(), cause: format!("{e:?}") })?;
+        let result = loop {
+            if let Some(sig) = self.shutdown.requested() {
+                break Ok(Exit::Signal(sig));
+            }
+            let timeout = self.until_periodic();
+            let stats = &mut self.stats;
+            let outcome = ws.wait_and_process_once_with_timeout(
+                |id| {
+                    if id.has_event_from(&signals) {
+                        shutdown.drain();
+                        return CallbackProgression::Stop;
+                    }
+                    on_event(id, stats)
+                },
+                timeout,
+            );
+            self.loops += 1;
+            match outcome {
+                Ok(WaitSetRunResult::StopRequest) if self.shutdown.requested().is_none() => {
+                    break Ok(Exit::Stopped);
+                }
+                Ok(_) => {}
+                Err(e) => break Err(IpcError { what: "waiting in the event loop".into(), cause: format!("{e:?}") }),
+            }
+            self.periodic();
+        };
+        drop(signals);
+        Ok(result?)
+    }
+
+    fn until_periodic(&self) -> Duration {
+        let now = Instant::now();
+        let mut next = self.next_health;
+        if self.watchdog_period.is_some() {
+            next = next.min(self.next_watchdog);
+        }
+        next.saturating_duration_since(now)
+    }
+
+    /// Health and systemd watchdog when due. Called by `run`; call it yourself in loops
+    /// that do not use `run`.
+    pub fn periodic(&mut self) {
+        let now = Instant::now();
+        if let Some(period) = self.watchdog_period {
+            if now >= self.next_watchdog {
+                systemd::watchdog();
+                self.next_watchdog = now + period;
+            }
+        }
+        if now >= self.next_health {
+            self.publish_health();
+        }
+    }
+
+    fn publish_health(&mut self) {
+        self.next_health = Instant::now() + self.health_period;
+        let s = &self.stats;
+        let health = Health {
+            service: self.producer.code(),
+            state: s.state.unwrap_or(HealthState::Starting).code(),
+            pid: std::process::id(),
+            uptime_s: self.started.elapsed().as_secs_f64(),
+            loop_count: self.loops,
+            messages_in: s.messages_in,
+            messages_out: s.messages_out,
+            rejected_in: s.rejected_in,
+            errors: s.errors,
+            counters: s.counters,
+            ..Health::default()
+        };
+        let last_error = s.last_error.clone();
+        if let Err(e) = self.health.publish_with(|h| {
+            *h = health;
+            h.set_last_error(&last_error);
+        }) {
+            tracing::warn!(error = %e, "health publish failed");
+        }
+    }
+
+    /// Final health (`Stopping`), `STOPPING=1`, and the exit code for `main`.
+    pub fn finish(mut self, exit: Result<Exit, IpcError>) -> i32 {
+        systemd::stopping();
+        self.set_state(ipc_types::HealthState::Stopping);
+        match exit {
+            Ok(Exit::Signal(sig)) => {
+                tracing::info!(signal = sig, "{} stopped by signal", self.producer);
+                crate::exit::OK
+            }
+            Ok(Exit::Stopped) => crate::exit::OK,
+            Err(e) => {
+                tracing::error!("{} failed: {e}", self.producer);
+                crate::exit::UNAVAILABLE
+            }
+        }
+    }
+}
