@@ -93,3 +93,29 @@ bind_topics! {
 pub fn find(name: &str) -> Option<&'static TopicInfo> {
     ALL.iter().find(|t| t.short == name || t.name == name)
 }
+
+/// Evaluates `$body` with the type alias `$M` bound to the payload type of the topic whose
+/// short name is `$short`: `Some(result)`, or `None` for an unknown name. This is how tools
+/// pick a type from a name given at run time.
+///
+/// ```
+/// let size = ipc_types::with_topic!("imu", M => core::mem::size_of::<M>());
+/// assert_eq!(size, Some(core::mem::size_of::<ipc_types::ImuSample>()));
+/// ```
+#[macro_export]
+macro_rules! with_topic {
+    ($short:expr, $M:ident => $body:expr) => {
+        match $short {
+            "imu" => { type $M = $crate::ImuSample; Some($body) }
+            "lidar" => { type $M = $crate::LidarScan; Some($body) }
+            "radar" => { type $M = $crate::RadarDetections; Some($body) }
+            "state" => { type $M = $crate::StateEstimate; Some($body) }
+            "command" => { type $M = $crate::ControlCommand; Some($body) }
+            "safety" => { type $M = $crate::SafetyState; Some($body) }
+            "applied" => { type $M = $crate::AppliedMotion; Some($body) }
+            "health" => { type $M = $crate::Health; Some($body) }
+            "truth" => { type $M = $crate::GroundTruth; Some($body) }
+            _ => None,
+        }
+    };
+}

@@ -132,3 +132,11 @@ fn health_text_is_truncated_on_char_boundary() {
     h.last_error[0] = 0xff;
     assert_eq!(h.last_error(), "");
 }
+
+#[test]
+fn with_topic_covers_every_topic() {
+    for t in topics::ALL {
+        let size = ipc_types::with_topic!(t.short, M => (core::mem::size_of::<M>(), <M as Message>::TOPIC));
+        assert_eq!(size, Some((t.size, t.name)), "{}", t.short);
+    }
+}

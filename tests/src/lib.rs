@@ -1,1 +1,5 @@
+//! Test support: locating the workspace's binaries, isolated iceoryx2 domains, child
+//! processes that never outlive a test, and synthetic messages.
 
+pub mod harness;
+pub mod synth;

@@ -16,6 +16,7 @@ use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use ipc_types::topics::{Message, event};
 use ipc_types::{Producer, SequenceCheck, ValidationError, now_ns};
+use std::cell::{Cell, RefCell};
 use std::fmt::Debug;
 
 /// The iceoryx2 service flavour of every safenav process: shared memory between processes.
@@ -226,7 +227,7 @@ impl Ipc {
             "creating notifier on {}",
             M::TOPIC
         )?;
-        Ok(Publisher { publisher, notifier, producer, seq: 0, _pubsub: pubsub, _events: events })
+        Ok(Publisher { publisher, notifier, producer, seq: 0, subscribers_seen: 0, _pubsub: pubsub, _events: events })
     }
 
     pub fn subscriber<M: Message>(&self) -> Result<Subscriber<M>, IpcError> {
@@ -245,9 +246,9 @@ impl Ipc {
         Ok(Subscriber {
             subscriber,
             listener,
-            sequence: SequenceCheck::default(),
-            received: 0,
-            rejected: 0,
+            sequence: RefCell::new(SequenceCheck::default()),
+            received: Cell::new(0),
+            rejected: Cell::new(0),
             _pubsub: pubsub,
             _events: events,
         })
@@ -260,6 +261,7 @@ pub struct Publisher<M: Message> {
     notifier: Notifier<Svc>,
     producer: Producer,
     seq: u64,
+    subscribers_seen: usize,
     _pubsub: PubSubFactory<Svc, M, ()>,
     _events: EventFactory<Svc>,
 }
@@ -295,6 +297,30 @@ impl<M: Message> Publisher<M> {
         Ok(stamp)
     }
 
+    /// Sends `msg` with its header exactly as given (sequence, stamps, producer): for
+    /// replaying recorded data and for rogue-publisher tests. Services use `publish`.
+    pub fn publish_verbatim(&mut self, msg: &M) -> Result<(), IpcError> {
+        let sample = ipc_try!(self.publisher.loan_uninit(), "loaning a sample on {}", M::TOPIC)?;
+        ipc_try!(sample.write_payload(*msg).send(), "sending on {}", M::TOPIC)?;
+        ipc_try!(self.notifier.notify(), "notifying on {}", M::TOPIC)?;
+        Ok(())
+    }
+
+    /// Delivers the history (the latest sample) to subscribers that joined since the last
+    /// send. iceoryx2 does this on every send anyway; a publisher that may fall silent (a
+    /// stand-in, a topic published only on change) calls this from its timer.
+    pub fn deliver_history(&mut self) -> Result<(), IpcError> {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        let subscribers = self._pubsub.dynamic_config().number_of_subscribers();
+        if subscribers > self.subscribers_seen {
+            ipc_try!(self.publisher.update_connections(), "updating connections on {}", M::TOPIC)?;
+            // Wake the newcomer: its history sample is waiting.
+            ipc_try!(self.notifier.notify(), "notifying on {}", M::TOPIC)?;
+        }
+        self.subscribers_seen = subscribers;
+        Ok(())
+    }
+
     /// Messages sent so far.
     pub fn sent(&self) -> u64 {
         self.seq
@@ -316,9 +342,11 @@ pub struct Received {
 pub struct Subscriber<M: Message> {
     subscriber: IoxSubscriber<Svc, M, ()>,
     listener: Listener<Svc>,
-    sequence: SequenceCheck<iceoryx2::identifiers::UniquePublisherId>,
-    received: u64,
-    rejected: u64,
+    // Interior mutability: a WaitSet guard borrows the listener for the whole event loop,
+    // and the loop's callback must still be able to receive.
+    sequence: RefCell<SequenceCheck<iceoryx2::identifiers::UniquePublisherId>>,
+    received: Cell<u64>,
+    rejected: Cell<u64>,
     _pubsub: PubSubFactory<Svc, M, ()>,
     _events: EventFactory<Svc>,
 }
@@ -331,7 +359,7 @@ impl<M: Message> Subscriber<M> {
 
     /// Hands every pending valid sample to `f`, oldest first, by reference into shared
     /// memory. Invalid ones are rejected with a log line naming the field.
-    pub fn receive_each(&mut self, mut f: impl FnMut(&M)) -> Result<Received, IpcError> {
+    pub fn receive_each(&self, mut f: impl FnMut(&M)) -> Result<Received, IpcError> {
         let mut out = Received::default();
         let _ = self.listener.try_wait(|activation| {
             if activation.id == EventId::new(event::NOTIFIER_DEAD) {
@@ -343,14 +371,17 @@ impl<M: Message> Subscriber<M> {
             let Some(sample) = sample else { break };
             let publisher = sample.header().publisher_id();
             let msg: &M = &sample;
-            match msg.validate().and_then(|()| self.sequence.check(publisher, msg.header().seq)) {
+            let verdict = msg
+                .validate()
+                .and_then(|()| self.sequence.borrow_mut().check(publisher, msg.header().seq));
+            match verdict {
                 Ok(()) => {
-                    self.received += 1;
+                    self.received.set(self.received.get() + 1);
                     out.accepted += 1;
                     f(msg);
                 }
                 Err(e) => {
-                    self.rejected += 1;
+                    self.rejected.set(self.rejected.get() + 1);
                     out.rejected += 1;
                     self.log_rejection(&e, msg.header().producer);
                 }
@@ -360,7 +391,7 @@ impl<M: Message> Subscriber<M> {
     }
 
     /// The newest valid pending sample, if any.
-    pub fn receive_latest(&mut self) -> Result<(Option<M>, Received), IpcError> {
+    pub fn receive_latest(&self) -> Result<(Option<M>, Received), IpcError> {
         let mut latest = None;
         let r = self.receive_each(|m| latest = Some(*m))?;
         Ok((latest, r))
@@ -368,22 +399,23 @@ impl<M: Message> Subscriber<M> {
 
     /// Valid samples received since creation.
     pub fn accepted_total(&self) -> u64 {
-        self.received
+        self.received.get()
     }
 
     /// Samples rejected since creation.
     pub fn rejected_total(&self) -> u64 {
-        self.rejected
+        self.rejected.get()
     }
 
     fn log_rejection(&self, e: &ValidationError, producer: u32) {
         // The first ones all, then one in a hundred: a flood must not drown the journal.
-        if self.rejected <= 10 || self.rejected % 100 == 0 {
+        let n = self.rejected.get();
+        if n <= 10 || n % 100 == 0 {
             let producer = Producer::from_u32(producer).map_or("unknown", Producer::as_str);
             tracing::warn!(
                 topic = M::TOPIC,
                 producer,
-                rejected_total = self.rejected,
+                rejected_total = n,
                 "rejected {} message: {e}",
                 M::SHORT
             );

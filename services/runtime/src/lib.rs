@@ -18,6 +18,7 @@ pub mod ipc;
 pub mod logging;
 pub mod service;
 pub mod shutdown;
+pub mod summary;
 pub mod systemd;
 
 pub use iceoryx2;

@@ -1,0 +1,183 @@
+//! `safenav`: the command-line tool of the safenav stack.
+//!
+//! - `safenav topics`: every topic, its publishers and subscribers, observed rate.
+//! - `safenav echo TOPIC`: print messages as they arrive.
+//! - `safenav latency`: per-topic and end-to-end latency of the running stack.
+//!
+//! Exit codes: 0 success, 1 nothing received / runtime failure, 2 usage, 69 IPC
+//! unavailable.
+
+mod json;
+mod latency;
+mod tap;
+
+use clap::{Parser, Subcommand};
+use safenav_runtime::exit;
+use safenav_runtime::ipc::{Domain, Ipc};
+use safenav_runtime::shutdown::Shutdown;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+#[derive(Parser, Debug)]
+#[command(name = "safenav", version, about = "Inspect and measure a running safenav stack")]
+struct Cli {
+    /// iceoryx2 domain of the stack to look at.
+    #[arg(long, global = true, env = Domain::ENV, default_value = Domain::DEFAULT)]
+    domain: String,
+    /// Log filter (tracing EnvFilter syntax).
+    #[arg(long, global = true, env = "SAFENAV_LOG", default_value = "warn")]
+    log: String,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// List every topic with its publishers, subscribers and observed rate.
+    Topics {
+        /// How long to observe traffic for the rate (s).
+        #[arg(long, default_value_t = 1.0)]
+        window: f64,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Print the messages of one topic (short name like `imu`, or the full service name).
+    Echo {
+        topic: String,
+        /// Stop after this many messages.
+        #[arg(long, short = 'n')]
+        count: Option<u64>,
+        /// Give up after this many seconds (exit 1 if fewer than --count arrived).
+        #[arg(long)]
+        timeout: Option<f64>,
+        /// One compact JSON object per line instead of pretty JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Measure latency from live traffic: per topic (transport, hop) and end to end
+    /// (sensor acquisition to command out and to motion applied), in µs.
+    Latency {
+        /// Measurement duration (s).
+        #[arg(long, default_value_t = 5.0)]
+        duration: f64,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    safenav_runtime::logging::init("safenav", Some(&cli.log));
+    let code = match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("safenav: {e}");
+            exit::UNAVAILABLE
+        }
+    };
+    ExitCode::from(code as u8)
+}
+
+fn run(cli: Cli) -> Result<i32, Box<dyn std::error::Error>> {
+    let domain = Domain::new(&cli.domain)?;
+    let ipc = Ipc::open("safenav-tool", &domain)?;
+    let shutdown = Shutdown::install()?;
+    match cli.command {
+        Command::Topics { window, json } => topics(&ipc, &shutdown, window, json),
+        Command::Echo { topic, count, timeout, json } => {
+            echo(&ipc, &shutdown, &topic, count, timeout, json)
+        }
+        Command::Latency { duration, json } => latency::run(&ipc, &shutdown, duration, json),
+    }
+}
+
+fn seconds(s: f64, what: &str) -> Result<Duration, String> {
+    Duration::try_from_secs_f64(s).map_err(|_| format!("{what} must be a non-negative number of seconds, got {s}"))
+}
+
+fn echo(
+    ipc: &Ipc,
+    shutdown: &Shutdown,
+    topic: &str,
+    count: Option<u64>,
+    timeout: Option<f64>,
+    json: bool,
+) -> Result<i32, Box<dyn std::error::Error>> {
+    let Some(tap) = tap::open(ipc, topic) else {
+        let names: Vec<_> = ipc_types::topics::ALL.iter().map(|t| t.short).collect();
+        eprintln!("safenav: unknown topic {topic:?}; topics are: {}", names.join(", "));
+        return Ok(exit::USAGE);
+    };
+    let taps = [tap?];
+    let duration = timeout.map(|t| seconds(t, "--timeout")).transpose()?.unwrap_or(Duration::MAX);
+    let want = count.unwrap_or(u64::MAX);
+    let mut printed = 0u64;
+    let mut out = std::io::stdout().lock();
+    use std::io::Write;
+    let end = tap::pump(ipc, &taps, shutdown, duration, false, |_, _, m| {
+        let v = m.to_json();
+        let text = if json { v.to_string() } else { serde_json::to_string_pretty(&v).unwrap_or_default() };
+        let _ = writeln!(out, "{text}");
+        let _ = out.flush();
+        printed += 1;
+        printed < want
+    })?;
+    if end == tap::PumpEnd::TimeUp && count.is_some() {
+        eprintln!("safenav: {printed} of {want} messages on {topic} before the timeout");
+        return Ok(exit::FAILURE);
+    }
+    Ok(exit::OK)
+}
+
+fn topics(ipc: &Ipc, shutdown: &Shutdown, window: f64, json: bool) -> Result<i32, Box<dyn std::error::Error>> {
+    let window = seconds(window, "--window")?;
+    // Probe first, so neither the counts nor the list include this tool's own subscribers.
+    let present: Vec<_> = ipc_types::topics::ALL
+        .iter()
+        .filter_map(|t| tap::ports(ipc, t).map(|p| (t, p)))
+        .collect();
+    let mut taps = Vec::new();
+    for (t, _) in &present {
+        if let Some(tap) = tap::open(ipc, t.short) {
+            taps.push(tap?);
+        }
+    }
+    let mut counts = vec![0u64; taps.len()];
+    let start = Instant::now();
+    if !taps.is_empty() {
+        tap::pump(ipc, &taps, shutdown, window, true, |i, _, _| {
+            counts[i] += 1;
+            true
+        })?;
+    }
+    let secs = start.elapsed().as_secs_f64().max(1e-9);
+    let alive = ipc.alive_nodes();
+    let dead = ipc.dead_nodes();
+    if json {
+        let rows: Vec<_> = present
+            .iter()
+            .zip(counts.iter())
+            .map(|((t, (p, s)), c)| {
+                serde_json::json!({
+                    "topic": t.name, "short": t.short, "type": t.type_name, "size_bytes": t.size,
+                    "publishers": p, "subscribers": s,
+                    "rate_hz": *c as f64 / secs,
+                })
+            })
+            .collect();
+        println!("{}", serde_json::json!({"domain": ipc.domain().name(), "topics": rows,
+            "nodes": {"alive": alive, "dead": dead}}));
+    } else {
+        println!("domain {}: {} of {} topics present", ipc.domain().name(), present.len(), ipc_types::topics::ALL.len());
+        println!("{:<26} {:<16} {:>7} {:>4} {:>4} {:>9}", "TOPIC", "TYPE", "BYTES", "PUB", "SUB", "RATE Hz");
+        for ((t, (p, s)), c) in present.iter().zip(counts.iter()) {
+            println!("{:<26} {:<16} {:>7} {:>4} {:>4} {:>9.1}", t.name, t.type_name, t.size, p, s, *c as f64 / secs);
+        }
+        println!("nodes alive: {}", alive.join(", "));
+        if !dead.is_empty() {
+            println!("nodes dead (not yet cleaned up): {}", dead.join(", "));
+        }
+    }
+    Ok(exit::OK)
+}
