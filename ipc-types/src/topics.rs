@@ -33,8 +33,13 @@ pub struct Qos {
     pub max_nodes: usize,
 }
 
-pub const DEFAULT_QOS: Qos =
-    Qos { history: 1, buffer: 4, max_publishers: 4, max_subscribers: 16, max_nodes: 32 };
+pub const DEFAULT_QOS: Qos = Qos {
+    history: 1,
+    buffer: 4,
+    max_publishers: 4,
+    max_subscribers: 16,
+    max_nodes: 32,
+};
 
 /// A payload type bound to its topic.
 pub trait Message: ZeroCopySend + Copy + Default + core::fmt::Debug + Validate + 'static {
@@ -106,15 +111,42 @@ pub fn find(name: &str) -> Option<&'static TopicInfo> {
 macro_rules! with_topic {
     ($short:expr, $M:ident => $body:expr) => {
         match $short {
-            "imu" => { type $M = $crate::ImuSample; Some($body) }
-            "lidar" => { type $M = $crate::LidarScan; Some($body) }
-            "radar" => { type $M = $crate::RadarDetections; Some($body) }
-            "state" => { type $M = $crate::StateEstimate; Some($body) }
-            "command" => { type $M = $crate::ControlCommand; Some($body) }
-            "safety" => { type $M = $crate::SafetyState; Some($body) }
-            "applied" => { type $M = $crate::AppliedMotion; Some($body) }
-            "health" => { type $M = $crate::Health; Some($body) }
-            "truth" => { type $M = $crate::GroundTruth; Some($body) }
+            "imu" => {
+                type $M = $crate::ImuSample;
+                Some($body)
+            }
+            "lidar" => {
+                type $M = $crate::LidarScan;
+                Some($body)
+            }
+            "radar" => {
+                type $M = $crate::RadarDetections;
+                Some($body)
+            }
+            "state" => {
+                type $M = $crate::StateEstimate;
+                Some($body)
+            }
+            "command" => {
+                type $M = $crate::ControlCommand;
+                Some($body)
+            }
+            "safety" => {
+                type $M = $crate::SafetyState;
+                Some($body)
+            }
+            "applied" => {
+                type $M = $crate::AppliedMotion;
+                Some($body)
+            }
+            "health" => {
+                type $M = $crate::Health;
+                Some($body)
+            }
+            "truth" => {
+                type $M = $crate::GroundTruth;
+                Some($body)
+            }
             _ => None,
         }
     };

@@ -114,7 +114,11 @@ impl Runtime {
         Self::start_named(producer, producer.as_str(), args)
     }
 
-    pub fn start_named(producer: Producer, name: &str, args: &CommonArgs) -> Result<Self, StartError> {
+    pub fn start_named(
+        producer: Producer,
+        name: &str,
+        args: &CommonArgs,
+    ) -> Result<Self, StartError> {
         logging::init(name, args.log.as_deref());
         let shutdown = std::rc::Rc::new(Shutdown::install().map_err(StartError::Signals)?);
         let domain = Domain::new(&args.domain)?;
@@ -123,13 +127,20 @@ impl Runtime {
         let now = Instant::now();
         // Ping systemd at half its timeout, as sd_watchdog_enabled(3) recommends.
         let watchdog_period = systemd::watchdog_timeout().map(|t| t / 2);
-        tracing::info!(domain = domain.name(), pid = std::process::id(), "{name} starting");
+        tracing::info!(
+            domain = domain.name(),
+            pid = std::process::id(),
+            "{name} starting"
+        );
         let mut rt = Self {
             producer,
             ipc,
             shutdown,
             health,
-            stats: Stats { state: Some(HealthState::Starting), ..Stats::default() },
+            stats: Stats {
+                state: Some(HealthState::Starting),
+                ..Stats::default()
+            },
             started: now,
             loops: 0,
             health_period: Duration::from_secs(1),
@@ -177,9 +188,10 @@ impl Runtime {
     {
         // A local handle: the guard borrows it, not `self`, which `periodic` needs.
         let shutdown = self.shutdown.clone();
-        let signals = ws
-            .attach_notification(&*shutdown)
-            .map_err(|e| IpcError { what: "attaching the signal socket".into(), cause: format!("{e:?}") })?;
+        let signals = ws.attach_notification(&*shutdown).map_err(|e| IpcError {
+            what: "attaching the signal socket".into(),
+            cause: format!("{e:?}"),
+        })?;
         let result = loop {
             if let Some(sig) = self.shutdown.requested() {
                 break Ok(Exit::Signal(sig));
@@ -202,12 +214,17 @@ impl Runtime {
                     break Ok(Exit::Stopped);
                 }
                 Ok(_) => {}
-                Err(e) => break Err(IpcError { what: "waiting in the event loop".into(), cause: format!("{e:?}") }),
+                Err(e) => {
+                    break Err(IpcError {
+                        what: "waiting in the event loop".into(),
+                        cause: format!("{e:?}"),
+                    });
+                }
             }
             self.periodic();
         };
         drop(signals);
-        Ok(result?)
+        result
     }
 
     fn until_periodic(&self) -> Duration {
@@ -223,11 +240,11 @@ impl Runtime {
     /// that do not use `run`.
     pub fn periodic(&mut self) {
         let now = Instant::now();
-        if let Some(period) = self.watchdog_period {
-            if now >= self.next_watchdog {
-                systemd::watchdog();
-                self.next_watchdog = now + period;
-            }
+        if let Some(period) = self.watchdog_period
+            && now >= self.next_watchdog
+        {
+            systemd::watchdog();
+            self.next_watchdog = now + period;
         }
         if now >= self.next_health {
             self.publish_health();

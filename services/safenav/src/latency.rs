@@ -29,8 +29,14 @@ fn us(ns: u64) -> f64 {
     ns as f64 / 1e3
 }
 
-pub fn run(ipc: &Ipc, shutdown: &Shutdown, duration: f64, json_out: bool) -> Result<i32, Box<dyn std::error::Error>> {
-    let duration = Duration::try_from_secs_f64(duration).map_err(|_| format!("--duration must be ≥ 0 s, got {duration}"))?;
+pub fn run(
+    ipc: &Ipc,
+    shutdown: &Shutdown,
+    duration: f64,
+    json_out: bool,
+) -> Result<i32, Box<dyn std::error::Error>> {
+    let duration = Duration::try_from_secs_f64(duration)
+        .map_err(|_| format!("--duration must be ≥ 0 s, got {duration}"))?;
     let mut taps: Vec<Box<dyn Tap>> = Vec::new();
     for t in ipc_types::topics::ALL {
         if let Some(tap) = tap::open(ipc, t.short) {
@@ -43,10 +49,12 @@ pub fn run(ipc: &Ipc, shutdown: &Shutdown, duration: f64, json_out: bool) -> Res
         let s = &mut samples[i];
         s.transport.push(us(now_ns().saturating_sub(h.stamp_ns)));
         if h.trigger_stamp_ns != 0 {
-            s.hop.push(us(h.stamp_ns.saturating_sub(h.trigger_stamp_ns)));
+            s.hop
+                .push(us(h.stamp_ns.saturating_sub(h.trigger_stamp_ns)));
         }
         if h.source_stamp_ns != h.stamp_ns {
-            s.source_age.push(us(h.stamp_ns.saturating_sub(h.source_stamp_ns)));
+            s.source_age
+                .push(us(h.stamp_ns.saturating_sub(h.source_stamp_ns)));
         }
         true
     })?;
@@ -64,8 +72,12 @@ pub fn run(ipc: &Ipc, shutdown: &Shutdown, duration: f64, json_out: bool) -> Res
         }
         let age = summary(&mut s.source_age);
         match t.info().short {
-            "command" => { end_to_end.insert("source_to_command".into(), age.clone()); }
-            "applied" => { end_to_end.insert("source_to_applied".into(), age.clone()); }
+            "command" => {
+                end_to_end.insert("source_to_command".into(), age.clone());
+            }
+            "applied" => {
+                end_to_end.insert("source_to_applied".into(), age.clone());
+            }
             _ => {}
         }
         per_topic.insert(
@@ -92,7 +104,10 @@ pub fn run(ipc: &Ipc, shutdown: &Shutdown, duration: f64, json_out: bool) -> Res
         print_table(&report);
     }
     if total == 0 {
-        eprintln!("safenav: no traffic in domain {:?} within {secs:.1} s: is the stack running?", ipc.domain().name());
+        eprintln!(
+            "safenav: no traffic in domain {:?} within {secs:.1} s: is the stack running?",
+            ipc.domain().name()
+        );
         return Ok(exit::FAILURE);
     }
     Ok(exit::OK)
@@ -104,14 +119,23 @@ fn print_table(report: &Value) {
             return format!("{:>31}", "-");
         }
         let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
-        format!("{:>7.1}/{:>7.1}/{:>7.1}/{:>7.1}", f("p50"), f("p90"), f("p99"), f("max"))
+        format!(
+            "{:>7.1}/{:>7.1}/{:>7.1}/{:>7.1}",
+            f("p50"),
+            f("p90"),
+            f("p99"),
+            f("max")
+        )
     };
     println!(
         "latency over {:.1} s in domain {} (µs, p50/p90/p99/max)",
         report["duration_s"].as_f64().unwrap_or(0.0),
         report["domain"].as_str().unwrap_or("?")
     );
-    println!("{:<9} {:>6} {:>7}  {:<31}  {:<31}  {:<31}", "TOPIC", "COUNT", "Hz", "TRANSPORT", "HOP (in process)", "SOURCE AGE");
+    println!(
+        "{:<9} {:>6} {:>7}  {:<31}  {:<31}  {:<31}",
+        "TOPIC", "COUNT", "Hz", "TRANSPORT", "HOP (in process)", "SOURCE AGE"
+    );
     if let Some(topics) = report["topics"].as_object() {
         for (name, t) in topics {
             println!(

@@ -67,12 +67,18 @@ fn main() {
         }
     };
     let result = match &cli.command {
-        Cmd::Publish { topic, rate, count, corrupt } => {
+        Cmd::Publish {
+            topic,
+            rate,
+            count,
+            corrupt,
+        } => {
             let period = Duration::from_secs_f64(1.0 / rate.max(0.01));
             with_topic!(topic.as_str(), M => publish::<M>(&mut rt, period, *count, *corrupt))
         }
         Cmd::Relay { from, to } => {
-            with_topic!(from.as_str(), A => with_topic!(to.as_str(), B => relay::<A, B>(&mut rt))).flatten()
+            with_topic!(from.as_str(), A => with_topic!(to.as_str(), B => relay::<A, B>(&mut rt)))
+                .flatten()
         }
     };
     let code = match result {
@@ -86,10 +92,18 @@ fn main() {
 }
 
 fn attach_err(e: impl std::fmt::Debug) -> IpcError {
-    IpcError { what: "attaching to the WaitSet".into(), cause: format!("{e:?}") }
+    IpcError {
+        what: "attaching to the WaitSet".into(),
+        cause: format!("{e:?}"),
+    }
 }
 
-fn publish<M: Message + Synth>(rt: &mut Runtime, period: Duration, count: Option<u64>, corrupt: Option<Corrupt>) -> Result<Exit, IpcError> {
+fn publish<M: Message + Synth>(
+    rt: &mut Runtime,
+    period: Duration,
+    count: Option<u64>,
+    corrupt: Option<Corrupt>,
+) -> Result<Exit, IpcError> {
     let mut publisher = rt.ipc().publisher::<M>(Producer::Test)?;
     let ws = rt.ipc().waitset()?;
     let tick = ws.attach_interval(period).map_err(attach_err)?;
@@ -118,8 +132,16 @@ fn publish<M: Message + Synth>(rt: &mut Runtime, period: Duration, count: Option
                 let now = now_ns();
                 let h = m.header_mut();
                 h.producer = Producer::Test.code();
-                h.seq = if c == Corrupt::Backwards { 1_000_000 - i } else { i };
-                h.stamp_ns = if c == Corrupt::Future { now + 1_000_000_000 } else { now };
+                h.seq = if c == Corrupt::Backwards {
+                    1_000_000 - i
+                } else {
+                    i
+                };
+                h.stamp_ns = if c == Corrupt::Future {
+                    now + 1_000_000_000
+                } else {
+                    now
+                };
                 h.source_stamp_ns = h.stamp_ns;
                 publisher.publish_verbatim(&m)
             }
@@ -139,7 +161,9 @@ fn relay<A: Message, B: Message + Synth>(rt: &mut Runtime) -> Result<Exit, IpcEr
     let input = rt.ipc().subscriber::<A>()?;
     let mut output = rt.ipc().publisher::<B>(Producer::Test)?;
     let ws = rt.ipc().waitset()?;
-    let guard = ws.attach_notification(input.listener()).map_err(attach_err)?;
+    let guard = ws
+        .attach_notification(input.listener())
+        .map_err(attach_err)?;
     rt.ready();
     rt.run(&ws, |id, stats| {
         if !id.has_event_from(&guard) {
