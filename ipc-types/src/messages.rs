@@ -525,11 +525,7 @@ impl Health {
 
     /// The stored text; invalid UTF-8 is cut at the first bad byte.
     pub fn last_error(&self) -> &str {
-        let len = self
-            .last_error
-            .iter()
-            .position(|&b| b == 0)
-            .unwrap_or(HEALTH_TEXT_LEN);
+        let len = self.last_error.iter().position(|&b| b == 0).unwrap_or(HEALTH_TEXT_LEN);
         match core::str::from_utf8(&self.last_error[..len]) {
             Ok(s) => s,
             Err(e) => core::str::from_utf8(&self.last_error[..e.valid_up_to()]).unwrap_or(""),

@@ -33,13 +33,7 @@ pub struct Qos {
     pub max_nodes: usize,
 }
 
-pub const DEFAULT_QOS: Qos = Qos {
-    history: 1,
-    buffer: 4,
-    max_publishers: 4,
-    max_subscribers: 16,
-    max_nodes: 32,
-};
+pub const DEFAULT_QOS: Qos = Qos { history: 1, buffer: 4, max_publishers: 4, max_subscribers: 16, max_nodes: 32 };
 
 /// A payload type bound to its topic.
 pub trait Message: ZeroCopySend + Copy + Default + core::fmt::Debug + Validate + 'static {

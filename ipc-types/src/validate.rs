@@ -10,28 +10,15 @@ pub enum ValidationError {
     /// NaN or infinite where a finite number is required.
     NonFinite { field: &'static str },
     /// A finite value outside its physical range.
-    OutOfRange {
-        field: &'static str,
-        value: f64,
-        min: f64,
-        max: f64,
-    },
+    OutOfRange { field: &'static str, value: f64, min: f64, max: f64 },
     /// A count larger than the fixed capacity.
-    Capacity {
-        field: &'static str,
-        count: u32,
-        max: usize,
-    },
+    Capacity { field: &'static str, count: u32, max: usize },
     /// An unknown code for a code field.
     UnknownCode { field: &'static str, code: u32 },
     /// A time stamp later than now.
     FromFuture { field: &'static str, ahead_ns: u64 },
     /// A time stamp older than the consumer accepts.
-    TooOld {
-        field: &'static str,
-        age_ns: u64,
-        max_ns: u64,
-    },
+    TooOld { field: &'static str, age_ns: u64, max_ns: u64 },
     /// `source_stamp_ns` after `stamp_ns`, or a zero stamp.
     StampOrder,
     /// Sequence number not increasing for the same publisher.
@@ -45,12 +32,7 @@ impl fmt::Display for ValidationError {
         use ValidationError::*;
         match *self {
             NonFinite { field } => write!(f, "`{field}` is not finite"),
-            OutOfRange {
-                field,
-                value,
-                min,
-                max,
-            } => {
+            OutOfRange { field, value, min, max } => {
                 write!(f, "`{field}` = {value} is outside [{min}, {max}]")
             }
             Capacity { field, count, max } => {
@@ -58,22 +40,11 @@ impl fmt::Display for ValidationError {
             }
             UnknownCode { field, code } => write!(f, "`{field}` has unknown code {code}"),
             FromFuture { field, ahead_ns } => {
-                write!(
-                    f,
-                    "`{field}` is {:.3} ms in the future",
-                    ahead_ns as f64 / 1e6
-                )
+                write!(f, "`{field}` is {:.3} ms in the future", ahead_ns as f64 / 1e6)
             }
-            TooOld {
-                field,
-                age_ns,
-                max_ns,
-            } => write!(
-                f,
-                "`{field}` is {:.1} ms old (max {:.1} ms)",
-                age_ns as f64 / 1e6,
-                max_ns as f64 / 1e6
-            ),
+            TooOld { field, age_ns, max_ns } => {
+                write!(f, "`{field}` is {:.1} ms old (max {:.1} ms)", age_ns as f64 / 1e6, max_ns as f64 / 1e6)
+            }
             StampOrder => write!(f, "stamps out of order (zero stamp or source after stamp)"),
             SequenceNotIncreasing { last, got } => {
                 write!(f, "sequence went from {last} to {got}")
@@ -94,11 +65,7 @@ pub trait Validate {
 type R = Result<(), ValidationError>;
 
 fn finite(field: &'static str, v: f64) -> R {
-    if v.is_finite() {
-        Ok(())
-    } else {
-        Err(ValidationError::NonFinite { field })
-    }
+    if v.is_finite() { Ok(()) } else { Err(ValidationError::NonFinite { field }) }
 }
 
 fn all_finite(field: &'static str, vs: &[f64]) -> R {
@@ -107,16 +74,7 @@ fn all_finite(field: &'static str, vs: &[f64]) -> R {
 
 fn range(field: &'static str, v: f64, min: f64, max: f64) -> R {
     finite(field, v)?;
-    if (min..=max).contains(&v) {
-        Ok(())
-    } else {
-        Err(ValidationError::OutOfRange {
-            field,
-            value: v,
-            min,
-            max,
-        })
-    }
+    if (min..=max).contains(&v) { Ok(()) } else { Err(ValidationError::OutOfRange { field, value: v, min, max }) }
 }
 
 fn all_range(field: &'static str, vs: &[f64], min: f64, max: f64) -> R {
@@ -124,27 +82,17 @@ fn all_range(field: &'static str, vs: &[f64], min: f64, max: f64) -> R {
 }
 
 fn capacity(field: &'static str, count: u32, max: usize) -> R {
-    if count as usize <= max {
-        Ok(())
-    } else {
-        Err(ValidationError::Capacity { field, count, max })
-    }
+    if count as usize <= max { Ok(()) } else { Err(ValidationError::Capacity { field, count, max }) }
 }
 
 fn code<T>(field: &'static str, code: u32, parse: fn(u32) -> Option<T>) -> R {
-    parse(code)
-        .map(|_| ())
-        .ok_or(ValidationError::UnknownCode { field, code })
+    parse(code).map(|_| ()).ok_or(ValidationError::UnknownCode { field, code })
 }
 
 fn unit_quaternion(field: &'static str, q: &[f64; 4]) -> R {
     all_finite(field, q)?;
     let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
-    if (norm - 1.0).abs() <= 1e-3 {
-        Ok(())
-    } else {
-        Err(ValidationError::NotUnit { field, norm })
-    }
+    if (norm - 1.0).abs() <= 1e-3 { Ok(()) } else { Err(ValidationError::NotUnit { field, norm }) }
 }
 
 /// Plausibility bounds. Generous on purpose: they reject garbage, not bad driving (the
@@ -180,18 +128,11 @@ impl Header {
     /// `stamp_ns` is not in the future (beyond `tolerance_ns`) and not older than `max_age_ns`.
     pub fn check_age(&self, now_ns: u64, max_age_ns: u64, tolerance_ns: u64) -> R {
         if self.stamp_ns > now_ns.saturating_add(tolerance_ns) {
-            return Err(ValidationError::FromFuture {
-                field: "header.stamp_ns",
-                ahead_ns: self.stamp_ns - now_ns,
-            });
+            return Err(ValidationError::FromFuture { field: "header.stamp_ns", ahead_ns: self.stamp_ns - now_ns });
         }
         let age_ns = now_ns.saturating_sub(self.stamp_ns);
         if age_ns > max_age_ns {
-            return Err(ValidationError::TooOld {
-                field: "header.stamp_ns",
-                age_ns,
-                max_ns: max_age_ns,
-            });
+            return Err(ValidationError::TooOld { field: "header.stamp_ns", age_ns, max_ns: max_age_ns });
         }
         Ok(())
     }
@@ -206,12 +147,7 @@ impl Validate for ImuSample {
     fn validate(&self) -> R {
         self.header.validate()?;
         all_range("accel_mps2", &self.accel_mps2, -ACCEL_MPS2, ACCEL_MPS2)?;
-        all_range(
-            "linear_accel_mps2",
-            &self.linear_accel_mps2,
-            -ACCEL_MPS2,
-            ACCEL_MPS2,
-        )?;
+        all_range("linear_accel_mps2", &self.linear_accel_mps2, -ACCEL_MPS2, ACCEL_MPS2)?;
         all_range("gyro_radps", &self.gyro_radps, -GYRO_RADPS, GYRO_RADPS)?;
         all_range("mag_tesla", &self.mag_tesla, -MAG_TESLA, MAG_TESLA)?;
         unit_quaternion("orientation_wxyz", &self.orientation_wxyz)?;
@@ -229,12 +165,7 @@ impl Validate for LidarScan {
         capacity("count", self.count, LIDAR_MAX_POINTS)?;
         range("scan_duration_s", self.scan_duration_s, 0.0, 2.0)?;
         range("range_min_m", self.range_min_m as f64, 0.0, RANGE_M)?;
-        range(
-            "range_max_m",
-            self.range_max_m as f64,
-            self.range_min_m as f64,
-            RANGE_M,
-        )?;
+        range("range_max_m", self.range_max_m as f64, self.range_min_m as f64, RANGE_M)?;
         range("blind_start_rad", self.blind_start_rad as f64, -TAU, TAU)?;
         range("blind_width_rad", self.blind_width_rad as f64, 0.0, TAU)?;
         for p in self.points() {
@@ -281,29 +212,14 @@ impl Validate for StateEstimate {
     fn validate(&self) -> R {
         self.header.validate()?;
         pose("pose", &self.pose)?;
-        all_range(
-            "velocity_world",
-            &self.velocity_world,
-            -SPEED_MPS,
-            SPEED_MPS,
-        )?;
+        all_range("velocity_world", &self.velocity_world, -SPEED_MPS, SPEED_MPS)?;
         range("speed_mps", self.speed_mps, -SPEED_MPS, SPEED_MPS)?;
-        range(
-            "yaw_rate_radps",
-            self.yaw_rate_radps,
-            -YAW_RATE_RADPS,
-            YAW_RATE_RADPS,
-        )?;
+        range("yaw_rate_radps", self.yaw_rate_radps, -YAW_RATE_RADPS, YAW_RATE_RADPS)?;
         all_range("accel_world", &self.accel_world, -ACCEL_MPS2, ACCEL_MPS2)?;
         unit_quaternion("orientation_wxyz", &self.orientation_wxyz)?;
         all_finite("covariance", &self.covariance)?;
         for i in 0..5 {
-            range(
-                "covariance (diagonal)",
-                self.covariance[i * 6],
-                0.0,
-                f64::MAX,
-            )?;
+            range("covariance (diagonal)", self.covariance[i * 6], 0.0, f64::MAX)?;
         }
         if self.min_range_m != f64::INFINITY {
             range("min_range_m", self.min_range_m, -RANGE_M, RANGE_M * 10.0)?;
@@ -317,21 +233,14 @@ impl Validate for ControlCommand {
     fn validate(&self) -> R {
         self.header.validate()?;
         range("v_mps", self.v_mps, -SPEED_MPS, SPEED_MPS)?;
-        range(
-            "omega_radps",
-            self.omega_radps,
-            -YAW_RATE_RADPS,
-            YAW_RATE_RADPS,
-        )?;
+        range("omega_radps", self.omega_radps, -YAW_RATE_RADPS, YAW_RATE_RADPS)?;
         if self.valid_until_ns < self.header.stamp_ns {
             return Err(ValidationError::StampOrder);
         }
         finite("cost", self.cost)?;
         code("status", self.status, SolverStatus::from_u32)?;
         capacity("predicted_len", self.predicted_len, MAX_PREDICTED)?;
-        self.predicted()
-            .iter()
-            .try_for_each(|p| pose("predicted", p))
+        self.predicted().iter().try_for_each(|p| pose("predicted", p))
     }
 }
 
@@ -347,18 +256,8 @@ impl Validate for AppliedMotion {
     fn validate(&self) -> R {
         self.header.validate()?;
         range("v_mps", self.v_mps, -SPEED_MPS, SPEED_MPS)?;
-        range(
-            "omega_radps",
-            self.omega_radps,
-            -YAW_RATE_RADPS,
-            YAW_RATE_RADPS,
-        )?;
-        all_range(
-            "wheel_radps",
-            &[self.wheel_left_radps, self.wheel_right_radps],
-            -1.0e3,
-            1.0e3,
-        )?;
+        range("omega_radps", self.omega_radps, -YAW_RATE_RADPS, YAW_RATE_RADPS)?;
+        all_range("wheel_radps", &[self.wheel_left_radps, self.wheel_right_radps], -1.0e3, 1.0e3)?;
         code("gate", self.gate, GateReason::from_u32)
     }
 }
@@ -397,9 +296,7 @@ pub struct SequenceCheck<K> {
 
 impl<K: PartialEq + Copy> Default for SequenceCheck<K> {
     fn default() -> Self {
-        Self {
-            last: Vec::with_capacity(Self::CAPACITY),
-        }
+        Self { last: Vec::with_capacity(Self::CAPACITY) }
     }
 }
 

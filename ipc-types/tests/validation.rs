@@ -31,27 +31,13 @@ fn plausible_imu_passes_and_nan_is_named() {
     assert_eq!(imu().validate(), Ok(()));
     let mut bad = imu();
     bad.gyro_radps[2] = f64::NAN;
-    assert_eq!(
-        bad.validate(),
-        Err(ValidationError::NonFinite {
-            field: "gyro_radps"
-        })
-    );
+    assert_eq!(bad.validate(), Err(ValidationError::NonFinite { field: "gyro_radps" }));
     let mut bad = imu();
     bad.orientation_wxyz = [0.5, 0.0, 0.0, 0.0];
-    assert!(matches!(
-        bad.validate(),
-        Err(ValidationError::NotUnit { .. })
-    ));
+    assert!(matches!(bad.validate(), Err(ValidationError::NotUnit { .. })));
     let mut bad = imu();
     bad.calibration[1] = 7;
-    assert!(matches!(
-        bad.validate(),
-        Err(ValidationError::OutOfRange {
-            field: "calibration",
-            ..
-        })
-    ));
+    assert!(matches!(bad.validate(), Err(ValidationError::OutOfRange { field: "calibration", .. })));
 }
 
 #[test]
@@ -61,59 +47,24 @@ fn header_stamps_and_producer_are_checked() {
     assert_eq!(h.validate(), Err(ValidationError::StampOrder));
     let mut h = header();
     h.producer = 999;
-    assert_eq!(
-        h.validate(),
-        Err(ValidationError::UnknownCode {
-            field: "header.producer",
-            code: 999
-        })
-    );
+    assert_eq!(h.validate(), Err(ValidationError::UnknownCode { field: "header.producer", code: 999 }));
     let h = header();
-    assert!(matches!(
-        h.check_age(1_000, 10_000, 0),
-        Err(ValidationError::FromFuture { .. })
-    ));
-    assert!(matches!(
-        h.check_age(100_000, 10_000, 0),
-        Err(ValidationError::TooOld { .. })
-    ));
+    assert!(matches!(h.check_age(1_000, 10_000, 0), Err(ValidationError::FromFuture { .. })));
+    assert!(matches!(h.check_age(100_000, 10_000, 0), Err(ValidationError::TooOld { .. })));
     assert_eq!(h.check_age(5_000, 10_000, 0), Ok(()));
 }
 
 #[test]
 fn lidar_accepts_inf_but_not_nan_or_overfull() {
-    let mut scan = LidarScan {
-        header: header(),
-        range_max_m: 12.0,
-        count: 3,
-        ..Default::default()
-    };
-    scan.points[0] = LidarPoint {
-        angle_rad: 0.1,
-        range_m: f32::INFINITY,
-        quality: 0,
-        reserved: [0; 3],
-    };
-    scan.points[1] = LidarPoint {
-        angle_rad: 0.2,
-        range_m: 1.5,
-        quality: 40,
-        reserved: [0; 3],
-    };
+    let mut scan = LidarScan { header: header(), range_max_m: 12.0, count: 3, ..Default::default() };
+    scan.points[0] = LidarPoint { angle_rad: 0.1, range_m: f32::INFINITY, quality: 0, reserved: [0; 3] };
+    scan.points[1] = LidarPoint { angle_rad: 0.2, range_m: 1.5, quality: 40, reserved: [0; 3] };
     assert_eq!(scan.validate(), Ok(()));
     scan.points[2].range_m = f32::NAN;
-    assert!(matches!(
-        scan.validate(),
-        Err(ValidationError::NonFinite {
-            field: "points.range_m"
-        })
-    ));
+    assert!(matches!(scan.validate(), Err(ValidationError::NonFinite { field: "points.range_m" })));
     scan.points[2].range_m = 1.0;
     scan.count = LIDAR_MAX_POINTS as u32 + 1;
-    assert!(matches!(
-        scan.validate(),
-        Err(ValidationError::Capacity { .. })
-    ));
+    assert!(matches!(scan.validate(), Err(ValidationError::Capacity { .. })));
 }
 
 #[test]
@@ -127,19 +78,10 @@ fn command_codes_limits_and_validity_window() {
     };
     assert_eq!(cmd.validate(), Ok(()));
     cmd.status = 0;
-    assert!(matches!(
-        cmd.validate(),
-        Err(ValidationError::UnknownCode {
-            field: "status",
-            ..
-        })
-    ));
+    assert!(matches!(cmd.validate(), Err(ValidationError::UnknownCode { field: "status", .. })));
     cmd.status = SolverStatus::Solved.code();
     cmd.v_mps = 1e9;
-    assert!(matches!(
-        cmd.validate(),
-        Err(ValidationError::OutOfRange { field: "v_mps", .. })
-    ));
+    assert!(matches!(cmd.validate(), Err(ValidationError::OutOfRange { field: "v_mps", .. })));
     cmd.v_mps = 0.1;
     cmd.valid_until_ns = 1;
     assert_eq!(cmd.validate(), Err(ValidationError::StampOrder));
@@ -160,15 +102,9 @@ fn sequence_check_per_publisher() {
     let mut s = SequenceCheck::<u32>::default();
     assert!(s.check(1, 1).is_ok());
     assert!(s.check(1, 2).is_ok());
-    assert_eq!(
-        s.check(1, 2),
-        Err(ValidationError::SequenceNotIncreasing { last: 2, got: 2 })
-    );
+    assert_eq!(s.check(1, 2), Err(ValidationError::SequenceNotIncreasing { last: 2, got: 2 }));
     assert!(s.check(2, 1).is_ok(), "a new publisher starts afresh");
-    assert!(
-        s.check(1, 3).is_ok(),
-        "the old one still continues from its last"
-    );
+    assert!(s.check(1, 3).is_ok(), "the old one still continues from its last");
 }
 
 #[test]

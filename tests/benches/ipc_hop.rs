@@ -47,9 +47,7 @@ fn main() {
         .and_then(|i| args.get(i + 1))
         .and_then(|s| s.parse().ok())
         .unwrap_or(3000usize);
-    println!(
-        "ipc hop between two processes, one way, {samples} samples each at 1 kHz after {WARMUP} warm-up (µs)"
-    );
+    println!("ipc hop between two processes, one way, {samples} samples each at 1 kHz after {WARMUP} warm-up (µs)");
     println!(
         "{:<9} {:<7} {:>7}  {:<28} {:>8} {:>8} {:>8}",
         "receiver", "message", "bytes", "transport", "p50", "p99", "max"
@@ -107,29 +105,14 @@ fn yes(b: bool) -> &'static str {
 }
 
 fn print_row(mode: Mode, name: &str, size: usize, transport: &str, s: &Summary) {
-    println!(
-        "{:<9} {name:<7} {size:>7}  {transport:<28} {:>8.1} {:>8.1} {:>8.1}",
-        mode.name(),
-        s.p50,
-        s.p99,
-        s.max
-    );
+    println!("{:<9} {name:<7} {size:>7}  {transport:<28} {:>8.1} {:>8.1} {:>8.1}", mode.name(), s.p50, s.p99, s.max);
 }
 
-fn measure<M: Message + Synth>(
-    mode: Mode,
-    samples: usize,
-) -> (&'static str, Summary, Summary, Summary) {
+fn measure<M: Message + Synth>(mode: Mode, samples: usize) -> (&'static str, Summary, Summary, Summary) {
     let size = core::mem::size_of::<M>();
     let (received, validated) = iceoryx::<M>(mode, samples);
     print_row(mode, M::SHORT, size, "iceoryx2 received", &received);
-    print_row(
-        mode,
-        M::SHORT,
-        size,
-        "iceoryx2 received+validated",
-        &validated,
-    );
+    print_row(mode, M::SHORT, size, "iceoryx2 received+validated", &validated);
     let uds = socket::<M>(mode, samples);
     print_row(mode, M::SHORT, size, "unix socket (stream)", &uds);
     (M::SHORT, received, validated, uds)
@@ -150,15 +133,9 @@ fn read_summaries(child: std::process::Child, columns: usize) -> Vec<Summary> {
     let out = child.wait_with_output().expect("receiver output");
     assert!(out.status.success(), "receiver failed");
     let text = String::from_utf8_lossy(&out.stdout);
-    let values: Vec<Vec<f64>> = text
-        .lines()
-        .take(columns)
-        .map(|l| l.split(',').filter_map(|v| v.parse().ok()).collect())
-        .collect();
-    values
-        .into_iter()
-        .map(|mut v| Summary::of(&mut v).expect("receiver measured nothing"))
-        .collect()
+    let values: Vec<Vec<f64>> =
+        text.lines().take(columns).map(|l| l.split(',').filter_map(|v| v.parse().ok()).collect()).collect();
+    values.into_iter().map(|mut v| Summary::of(&mut v).expect("receiver measured nothing")).collect()
 }
 
 fn iceoryx<M: Message + Synth>(mode: Mode, samples: usize) -> (Summary, Summary) {
@@ -166,21 +143,14 @@ fn iceoryx<M: Message + Synth>(mode: Mode, samples: usize) -> (Summary, Summary)
     let d = Domain::new(&domain).unwrap();
     let ipc = Ipc::open("bench-sender", &d).unwrap();
     let mut publisher = ipc.publisher::<M>(Producer::Tool).unwrap();
-    let child = spawn_child(
-        format!("iox:{}:{}:{}", M::SHORT, samples + WARMUP, mode.name()),
-        &domain,
-    );
+    let child = spawn_child(format!("iox:{}:{}:{}", M::SHORT, samples + WARMUP, mode.name()), &domain);
     let pubsub = ipc.pubsub::<M>().unwrap();
     let listeners = ipc.events::<M>().unwrap();
     use iceoryx2::service::port_factory::PortFactory;
     let start = Instant::now();
-    while pubsub.dynamic_config().number_of_subscribers() == 0
-        || listeners.dynamic_config().number_of_listeners() == 0
+    while pubsub.dynamic_config().number_of_subscribers() == 0 || listeners.dynamic_config().number_of_listeners() == 0
     {
-        assert!(
-            start.elapsed() < Duration::from_secs(10),
-            "receiver did not connect"
-        );
+        assert!(start.elapsed() < Duration::from_secs(10), "receiver did not connect");
         std::thread::sleep(Duration::from_millis(5));
     }
     std::thread::sleep(Duration::from_millis(100)); // its WaitSet is attached by now
@@ -196,20 +166,11 @@ fn iceoryx<M: Message + Synth>(mode: Mode, samples: usize) -> (Summary, Summary)
 }
 
 fn socket<M: Message + Synth>(mode: Mode, samples: usize) -> Summary {
-    let dir =
-        std::env::temp_dir().join(format!("safenav-bench-{}-{}", std::process::id(), M::SHORT));
+    let dir = std::env::temp_dir().join(format!("safenav-bench-{}-{}", std::process::id(), M::SHORT));
     let _ = std::fs::remove_file(&dir);
     let listener = UnixListener::bind(&dir).unwrap();
-    let child = spawn_child(
-        format!(
-            "uds:{}:{}:{}:{}",
-            M::SHORT,
-            samples + WARMUP,
-            mode.name(),
-            dir.display()
-        ),
-        "unused",
-    );
+    let child =
+        spawn_child(format!("uds:{}:{}:{}:{}", M::SHORT, samples + WARMUP, mode.name(), dir.display()), "unused");
     let (mut stream, _) = listener.accept().unwrap();
     let mut msg = M::synth(1);
     let mut next = Instant::now();
@@ -269,16 +230,10 @@ fn iox_receiver<M: Message>(n: usize, spin: bool) {
     let ipc = Ipc::open("bench-receiver", &Domain::from_env().unwrap()).unwrap();
     let pubsub = ipc.pubsub::<M>().unwrap();
     let events = ipc.events::<M>().unwrap();
-    let subscriber = pubsub
-        .subscriber_builder()
-        .buffer_size(M::QOS.buffer)
-        .create()
-        .unwrap();
+    let subscriber = pubsub.subscriber_builder().buffer_size(M::QOS.buffer).create().unwrap();
     let listener = events.listener_builder().create().unwrap();
     let ws = ipc.waitset().unwrap();
-    let guard = ws
-        .attach_deadline(&listener, Duration::from_secs(10))
-        .unwrap();
+    let guard = ws.attach_deadline(&listener, Duration::from_secs(10)).unwrap();
     let mut received = Vec::with_capacity(n);
     let mut validated = Vec::with_capacity(n);
     let take = |received: &mut Vec<f64>, validated: &mut Vec<f64>| {
@@ -297,10 +252,7 @@ fn iox_receiver<M: Message>(n: usize, spin: bool) {
         if spin {
             let _ = listener.try_wait(|_| {});
             take(&mut received, &mut validated);
-            assert!(
-                start.elapsed() < Duration::from_secs(60),
-                "sender went quiet"
-            );
+            assert!(start.elapsed() < Duration::from_secs(60), "sender went quiet");
             continue;
         }
         let mut timed_out = false;
@@ -313,11 +265,7 @@ fn iox_receiver<M: Message>(n: usize, spin: bool) {
             CallbackProgression::Continue
         })
         .unwrap();
-        assert!(
-            !timed_out,
-            "sender went quiet after {} samples",
-            received.len()
-        );
+        assert!(!timed_out, "sender went quiet after {} samples", received.len());
     }
     print_column(&received);
     print_column(&validated);

@@ -40,15 +40,8 @@ impl Default for TestDomain {
 impl TestDomain {
     pub fn new() -> Self {
         static NEXT: AtomicU32 = AtomicU32::new(0);
-        let name = format!(
-            "t{}x{}",
-            std::process::id(),
-            NEXT.fetch_add(1, Ordering::SeqCst)
-        );
-        let dir = tempfile::Builder::new()
-            .prefix(&format!("safenav-{name}-"))
-            .tempdir()
-            .expect("tempdir");
+        let name = format!("t{}x{}", std::process::id(), NEXT.fetch_add(1, Ordering::SeqCst));
+        let dir = tempfile::Builder::new().prefix(&format!("safenav-{name}-")).tempdir().expect("tempdir");
         Self { name, dir }
     }
 
@@ -86,32 +79,16 @@ impl TestDomain {
         for (k, v) in env {
             cmd.env(k, v);
         }
-        let child = cmd
-            .spawn()
-            .unwrap_or_else(|e| panic!("spawning {}: {e}", bin.display()));
-        Child {
-            child: Some(child),
-            tag,
-            stdout,
-            stderr,
-        }
+        let child = cmd.spawn().unwrap_or_else(|e| panic!("spawning {}: {e}", bin.display()));
+        Child { child: Some(child), tag, stdout, stderr }
     }
 
     /// Runs to completion (killed after `timeout`), returning (status, stdout, stderr).
-    pub fn run(
-        &self,
-        bin: &Path,
-        args: &[&str],
-        timeout: Duration,
-    ) -> (ExitStatus, String, String) {
+    pub fn run(&self, bin: &Path, args: &[&str], timeout: Duration) -> (ExitStatus, String, String) {
         let mut c = self.spawn(bin, args);
         let status = c.wait_timeout(timeout).unwrap_or_else(|| {
             c.kill();
-            panic!(
-                "{} {args:?} did not finish within {timeout:?}; stderr:\n{}",
-                bin.display(),
-                c.stderr()
-            )
+            panic!("{} {args:?} did not finish within {timeout:?}; stderr:\n{}", bin.display(), c.stderr())
         });
         (status, c.stdout(), c.stderr())
     }
@@ -199,9 +176,7 @@ impl Child {
     }
 
     pub fn is_running(&mut self) -> bool {
-        self.child
-            .as_mut()
-            .is_some_and(|c| matches!(c.try_wait(), Ok(None)))
+        self.child.as_mut().is_some_and(|c| matches!(c.try_wait(), Ok(None)))
     }
 
     pub fn stdout(&self) -> String {
@@ -245,8 +220,5 @@ pub fn wait_until(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
 
 /// Parses newline-separated JSON objects (as `safenav echo --json` prints).
 pub fn json_lines(text: &str) -> Vec<serde_json::Value> {
-    text.lines()
-        .filter(|l| !l.trim().is_empty())
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .collect()
+    text.lines().filter(|l| !l.trim().is_empty()).filter_map(|l| serde_json::from_str(l).ok()).collect()
 }

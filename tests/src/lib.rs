@@ -2,4 +2,5 @@
 //! processes that never outlive a test, and synthetic messages.
 
 pub mod harness;
+pub mod stack;
 pub mod synth;

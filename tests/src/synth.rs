@@ -9,6 +9,8 @@ pub trait Synth: Sized {
     fn synth(i: u64) -> Self;
     /// Puts a NaN into the message's main value.
     fn corrupt_nan(&mut self);
+    /// Sets the forward speed where the message has one (commands); others ignore it.
+    fn set_speed(&mut self, _v_mps: f64) {}
 }
 
 fn t(i: u64) -> f64 {
@@ -49,11 +51,7 @@ impl Synth for LidarScan {
             let blind = a < core::f32::consts::FRAC_PI_2;
             *p = LidarPoint {
                 angle_rad: a,
-                range_m: if blind {
-                    f32::INFINITY
-                } else {
-                    2.0 + 0.5 * (3.0 * a).sin()
-                },
+                range_m: if blind { f32::INFINITY } else { 2.0 + 0.5 * (3.0 * a).sin() },
                 quality: if blind { 0 } else { 47 },
                 reserved: [0; 3],
             };
@@ -68,21 +66,14 @@ impl Synth for LidarScan {
 impl Synth for RadarDetections {
     fn synth(i: u64) -> Self {
         let mut r = RadarDetections {
-            mount: Pose2D {
-                x: 0.1,
-                y: 0.05,
-                yaw: core::f64::consts::FRAC_PI_4,
-            },
+            mount: Pose2D { x: 0.1, y: 0.05, yaw: core::f64::consts::FRAC_PI_4 },
             fov_rad: 65f64.to_radians(),
             range_min_m: 0.1,
             range_max_m: 3.0,
             count: 1,
             ..Default::default()
         };
-        r.peaks[0] = RadarPeak {
-            distance_m: 1.0 + 0.5 * t(i).sin(),
-            strength: 12.0,
-        };
+        r.peaks[0] = RadarPeak { distance_m: 1.0 + 0.5 * t(i).sin(), strength: 12.0 };
         r
     }
     fn corrupt_nan(&mut self) {
@@ -93,11 +84,7 @@ impl Synth for RadarDetections {
 impl Synth for StateEstimate {
     fn synth(i: u64) -> Self {
         let mut s = StateEstimate {
-            pose: Pose2D {
-                x: 0.15 * t(i),
-                y: 0.0,
-                yaw: 0.0,
-            },
+            pose: Pose2D { x: 0.15 * t(i), y: 0.0, yaw: 0.0 },
             velocity_world: [0.15, 0.0],
             speed_mps: 0.15,
             orientation_wxyz: [1.0, 0.0, 0.0, 0.0],
@@ -135,16 +122,15 @@ impl Synth for ControlCommand {
             ..Default::default()
         };
         for k in 0..21 {
-            c.predicted[k] = Pose2D {
-                x: 0.015 * k as f64,
-                y: 0.0,
-                yaw: 0.0,
-            };
+            c.predicted[k] = Pose2D { x: 0.015 * k as f64, y: 0.0, yaw: 0.0 };
         }
         c
     }
     fn corrupt_nan(&mut self) {
         self.v_mps = f64::NAN;
+    }
+    fn set_speed(&mut self, v_mps: f64) {
+        self.v_mps = v_mps;
     }
 }
 
@@ -201,11 +187,7 @@ impl Synth for GroundTruth {
     fn synth(i: u64) -> Self {
         let mut g = GroundTruth {
             sim_time_s: t(i),
-            pose: Pose2D {
-                x: 0.15 * t(i),
-                y: 0.0,
-                yaw: 0.0,
-            },
+            pose: Pose2D { x: 0.15 * t(i), y: 0.0, yaw: 0.0 },
             min_range_m: 0.9,
             obstacle_count: 1,
             ..Default::default()

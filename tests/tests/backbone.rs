@@ -9,10 +9,7 @@ use std::time::Duration;
 const T: Duration = Duration::from_secs(20);
 
 fn seqs(lines: &[serde_json::Value]) -> Vec<u64> {
-    lines
-        .iter()
-        .map(|v| v["header"]["seq"].as_u64().expect("seq"))
-        .collect()
+    lines.iter().map(|v| v["header"]["seq"].as_u64().expect("seq")).collect()
 }
 
 #[test]
@@ -26,24 +23,11 @@ fn every_message_type_crosses_processes() {
         .collect();
     let echoes: Vec<_> = ipc_types::topics::ALL
         .iter()
-        .map(|t| {
-            (
-                t,
-                d.spawn(
-                    &safenav,
-                    &["echo", t.short, "--count", "3", "--json", "--timeout", "15"],
-                ),
-            )
-        })
+        .map(|t| (t, d.spawn(&safenav, &["echo", t.short, "--count", "3", "--json", "--timeout", "15"])))
         .collect();
     for (t, mut echo) in echoes {
         let status = echo.wait_timeout(T).expect("echo finished");
-        assert!(
-            status.success(),
-            "echo {} failed: {}",
-            t.short,
-            echo.stderr()
-        );
+        assert!(status.success(), "echo {} failed: {}", t.short, echo.stderr());
         let lines = json_lines(&echo.stdout());
         // The health topic also carries the stand-ins' own health: keep the synthetic ones.
         assert_eq!(lines.len(), 3, "{}: {}", t.short, echo.stdout());
@@ -62,40 +46,21 @@ fn every_message_type_crosses_processes() {
 #[test]
 fn late_joiner_receives_the_latest_sample() {
     let d = TestDomain::new();
-    let _p = d.spawn(
-        &bin("standin"),
-        &[
-            "publish", "--topic", "state", "--rate", "100", "--count", "5",
-        ],
-    );
+    let _p = d.spawn(&bin("standin"), &["publish", "--topic", "state", "--rate", "100", "--count", "5"]);
     // Wait until all five are out (the publisher stays alive and keeps its history).
     std::thread::sleep(Duration::from_millis(600));
-    let (status, out, err) = d.run(
-        &bin("safenav"),
-        &["echo", "state", "--count", "1", "--json", "--timeout", "5"],
-        T,
-    );
+    let (status, out, err) = d.run(&bin("safenav"), &["echo", "state", "--count", "1", "--json", "--timeout", "5"], T);
     assert!(status.success(), "{err}");
-    assert_eq!(
-        seqs(&json_lines(&out)),
-        vec![5],
-        "the late joiner gets the newest sample only"
-    );
+    assert_eq!(seqs(&json_lines(&out)), vec![5], "the late joiner gets the newest sample only");
 }
 
 #[test]
 fn sigkilled_publisher_is_cleaned_up_and_a_restart_reconnects() {
     let d = TestDomain::new();
     let standin = bin("standin");
-    let echo = d.spawn(
-        &bin("safenav"),
-        &["echo", "imu", "--json", "--timeout", "30"],
-    );
+    let echo = d.spawn(&bin("safenav"), &["echo", "imu", "--json", "--timeout", "30"]);
     let mut first = d.spawn(&standin, &["publish", "--topic", "imu", "--rate", "100"]);
-    assert!(
-        echo.wait_stdout(T, |o| json_lines(o).len() >= 10),
-        "no data before the kill"
-    );
+    assert!(echo.wait_stdout(T, |o| json_lines(o).len() >= 10), "no data before the kill");
     first.signal(libc::SIGKILL);
     first.wait_timeout(T).expect("killed");
     let before_restart = json_lines(&echo.stdout()).len();
@@ -115,85 +80,29 @@ fn sigkilled_publisher_is_cleaned_up_and_a_restart_reconnects() {
     assert!(status.success(), "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).expect(&out);
     assert_eq!(v["nodes"]["dead"].as_array().unwrap().len(), 0, "{out}");
-    let imu = v["topics"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|t| t["short"] == "imu")
-        .expect("imu topic");
+    let imu = v["topics"].as_array().unwrap().iter().find(|t| t["short"] == "imu").expect("imu topic");
     assert_eq!(imu["publishers"], 1, "{out}");
 }
 
 #[test]
 fn nan_values_are_rejected_with_a_log_line_naming_the_field() {
     let d = TestDomain::new();
-    let _p = d.spawn(
-        &bin("standin"),
-        &[
-            "publish",
-            "--topic",
-            "imu",
-            "--rate",
-            "100",
-            "--corrupt",
-            "nan",
-        ],
-    );
-    let (status, out, err) = d.run(
-        &bin("safenav"),
-        &["echo", "imu", "--count", "1", "--json", "--timeout", "1.5"],
-        T,
-    );
-    assert_eq!(
-        status.code(),
-        Some(1),
-        "nothing valid may be delivered: {out}"
-    );
+    let _p = d.spawn(&bin("standin"), &["publish", "--topic", "imu", "--rate", "100", "--corrupt", "nan"]);
+    let (status, out, err) = d.run(&bin("safenav"), &["echo", "imu", "--count", "1", "--json", "--timeout", "1.5"], T);
+    assert_eq!(status.code(), Some(1), "nothing valid may be delivered: {out}");
     assert!(out.trim().is_empty(), "{out}");
-    assert!(
-        err.contains("rejected imu message: `gyro_radps` is not finite"),
-        "{err}"
-    );
+    assert!(err.contains("rejected imu message: `gyro_radps` is not finite"), "{err}");
 }
 
 #[test]
 fn sequence_going_backwards_is_rejected() {
     let d = TestDomain::new();
-    let _p = d.spawn(
-        &bin("standin"),
-        &[
-            "publish",
-            "--topic",
-            "command",
-            "--rate",
-            "100",
-            "--corrupt",
-            "backwards",
-        ],
-    );
-    let (status, out, err) = d.run(
-        &bin("safenav"),
-        &[
-            "echo",
-            "command",
-            "--count",
-            "2",
-            "--json",
-            "--timeout",
-            "1.5",
-        ],
-        T,
-    );
-    assert_eq!(
-        status.code(),
-        Some(1),
-        "only the first of a falling sequence is valid"
-    );
+    let _p = d.spawn(&bin("standin"), &["publish", "--topic", "command", "--rate", "100", "--corrupt", "backwards"]);
+    let (status, out, err) =
+        d.run(&bin("safenav"), &["echo", "command", "--count", "2", "--json", "--timeout", "1.5"], T);
+    assert_eq!(status.code(), Some(1), "only the first of a falling sequence is valid");
     assert_eq!(json_lines(&out).len(), 1, "{out}");
-    assert!(
-        err.contains("rejected command message: sequence went from"),
-        "{err}"
-    );
+    assert!(err.contains("rejected command message: sequence went from"), "{err}");
 }
 
 #[test]
@@ -201,23 +110,8 @@ fn future_stamps_fail_the_age_check() {
     // Stamp checks need a clock, so they are the consumer's call: here through the header API
     // that the watchdog and EKF use, on a message a rogue publisher sent.
     let d = TestDomain::new();
-    let _p = d.spawn(
-        &bin("standin"),
-        &[
-            "publish",
-            "--topic",
-            "state",
-            "--rate",
-            "100",
-            "--corrupt",
-            "future",
-        ],
-    );
-    let (status, out, err) = d.run(
-        &bin("safenav"),
-        &["echo", "state", "--count", "1", "--json", "--timeout", "5"],
-        T,
-    );
+    let _p = d.spawn(&bin("standin"), &["publish", "--topic", "state", "--rate", "100", "--corrupt", "future"]);
+    let (status, out, err) = d.run(&bin("safenav"), &["echo", "state", "--count", "1", "--json", "--timeout", "5"], T);
     assert!(status.success(), "{err}");
     let v = &json_lines(&out)[0];
     let h = ipc_types::Header {
@@ -229,37 +123,19 @@ fn future_stamps_fail_the_age_check() {
         reserved: 0,
     };
     let r = h.check_age(ipc_types::now_ns(), 200_000_000, 1_000_000);
-    assert!(
-        matches!(r, Err(ipc_types::ValidationError::FromFuture { .. })),
-        "{r:?}"
-    );
+    assert!(matches!(r, Err(ipc_types::ValidationError::FromFuture { .. })), "{r:?}");
 }
 
 #[test]
 fn separate_domains_do_not_interfere() {
     let a = TestDomain::new();
     let b = TestDomain::new();
-    let _pa = a.spawn(
-        &bin("standin"),
-        &["publish", "--topic", "radar", "--rate", "100"],
-    );
-    let (sa, out_a, _) = a.run(
-        &bin("safenav"),
-        &["echo", "radar", "--count", "3", "--json", "--timeout", "10"],
-        T,
-    );
-    let (sb, out_b, _) = b.run(
-        &bin("safenav"),
-        &["echo", "radar", "--count", "1", "--json", "--timeout", "1"],
-        T,
-    );
+    let _pa = a.spawn(&bin("standin"), &["publish", "--topic", "radar", "--rate", "100"]);
+    let (sa, out_a, _) = a.run(&bin("safenav"), &["echo", "radar", "--count", "3", "--json", "--timeout", "10"], T);
+    let (sb, out_b, _) = b.run(&bin("safenav"), &["echo", "radar", "--count", "1", "--json", "--timeout", "1"], T);
     assert!(sa.success());
     assert_eq!(json_lines(&out_a).len(), 3);
-    assert_eq!(
-        sb.code(),
-        Some(1),
-        "domain b must see nothing of domain a: {out_b}"
-    );
+    assert_eq!(sb.code(), Some(1), "domain b must see nothing of domain a: {out_b}");
 }
 
 #[test]
@@ -273,27 +149,9 @@ fn latency_reports_real_figures_from_a_process_chain() {
         d.spawn(&standin, &["publish", "--topic", "imu", "--rate", "100"]),
     ];
     // Let the chain connect before measuring.
-    let probe = d.spawn(
-        &bin("safenav"),
-        &[
-            "echo",
-            "applied",
-            "--count",
-            "1",
-            "--json",
-            "--timeout",
-            "15",
-        ],
-    );
-    assert!(
-        probe.wait_stdout(T, |o| !o.trim().is_empty()),
-        "chain did not come up"
-    );
-    let (status, out, err) = d.run(
-        &bin("safenav"),
-        &["latency", "--duration", "2", "--json"],
-        T,
-    );
+    let probe = d.spawn(&bin("safenav"), &["echo", "applied", "--count", "1", "--json", "--timeout", "15"]);
+    assert!(probe.wait_stdout(T, |o| !o.trim().is_empty()), "chain did not come up");
+    let (status, out, err) = d.run(&bin("safenav"), &["latency", "--duration", "2", "--json"], T);
     assert!(status.success(), "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).expect(&out);
     for topic in ["imu", "state", "command", "applied"] {
@@ -306,21 +164,13 @@ fn latency_reports_real_figures_from_a_process_chain() {
     assert!(p50 > 0.0 && p50 < 100_000.0, "{e2e}");
     let hop = v["topics"]["command"]["hop_us"]["count"].as_u64().unwrap();
     assert!(hop >= 50, "{out}");
-    assert!(
-        v["end_to_end_us"]["source_to_applied"]["p50"]
-            .as_f64()
-            .unwrap()
-            >= p50
-    );
+    assert!(v["end_to_end_us"]["source_to_applied"]["p50"].as_f64().unwrap() >= p50);
 }
 
 #[test]
 fn sigterm_ends_a_service_cleanly_and_leaves_no_ports() {
     let d = TestDomain::new();
-    let mut p = d.spawn(
-        &bin("standin"),
-        &["publish", "--topic", "imu", "--rate", "100"],
-    );
+    let mut p = d.spawn(&bin("standin"), &["publish", "--topic", "imu", "--rate", "100"]);
     assert!(p.wait_stderr(T, |e| e.contains("ready")), "{}", p.stderr());
     p.signal(libc::SIGTERM);
     let status = p.wait_timeout(T).expect("exits on SIGTERM");
@@ -331,8 +181,5 @@ fn sigterm_ends_a_service_cleanly_and_leaves_no_ports() {
         .into_iter()
         .filter(|f| !f.to_string_lossy().ends_with("global_mgmt"))
         .collect();
-    assert!(
-        wait_until(Duration::from_secs(2), || left.is_empty()),
-        "{left:?}"
-    );
+    assert!(wait_until(Duration::from_secs(2), || left.is_empty()), "{left:?}");
 }

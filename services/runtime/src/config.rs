@@ -18,10 +18,7 @@ pub struct Invalid {
 
 impl Invalid {
     pub fn new(key: impl Into<String>, reason: impl Into<String>) -> Self {
-        Self {
-            key: key.into(),
-            reason: reason.into(),
-        }
+        Self { key: key.into(), reason: reason.into() }
     }
 }
 
@@ -29,24 +26,11 @@ impl Invalid {
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     #[error("{file}: cannot read the config file: {source}")]
-    Read {
-        file: PathBuf,
-        source: std::io::Error,
-    },
+    Read { file: PathBuf, source: std::io::Error },
     #[error("{file}:{line}:{column}: key `{key}`: {message}")]
-    Parse {
-        file: PathBuf,
-        line: usize,
-        column: usize,
-        key: String,
-        message: String,
-    },
+    Parse { file: PathBuf, line: usize, column: usize, key: String, message: String },
     #[error("{file}: key `{key}`: {reason}")]
-    Invalid {
-        file: PathBuf,
-        key: String,
-        reason: String,
-    },
+    Invalid { file: PathBuf, key: String, reason: String },
 }
 
 /// A configuration: defaults for everything, plus the checks serde cannot express.
@@ -60,10 +44,7 @@ pub fn load<T: Config>(path: Option<&Path>) -> Result<T, ConfigError> {
         let value = T::default();
         return check(value, Path::new("<defaults>"));
     };
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-        file: path.to_owned(),
-        source,
-    })?;
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { file: path.to_owned(), source })?;
     parse(&text, path)
 }
 
@@ -76,67 +57,38 @@ pub fn parse<T: Config>(text: &str, file: &Path) -> Result<T, ConfigError> {
             k => k,
         };
         let inner = e.into_inner();
-        let (line, column) = inner
-            .span()
-            .map(|s| line_column(text, s.start))
-            .unwrap_or((1, 1));
-        ConfigError::Parse {
-            file: file.to_owned(),
-            line,
-            column,
-            key,
-            message: inner.message().trim().to_owned(),
-        }
+        let (line, column) = inner.span().map(|s| line_column(text, s.start)).unwrap_or((1, 1));
+        ConfigError::Parse { file: file.to_owned(), line, column, key, message: inner.message().trim().to_owned() }
     })?;
     check(value, file)
 }
 
 fn check<T: Config>(value: T, file: &Path) -> Result<T, ConfigError> {
-    value
-        .validate()
-        .map_err(|Invalid { key, reason }| ConfigError::Invalid {
-            file: file.to_owned(),
-            key,
-            reason,
-        })?;
+    value.validate().map_err(|Invalid { key, reason }| ConfigError::Invalid { file: file.to_owned(), key, reason })?;
     Ok(value)
 }
 
 fn line_column(text: &str, offset: usize) -> (usize, usize) {
     let before = &text[..offset.min(text.len())];
     let line = before.matches('\n').count() + 1;
-    let column = before
-        .rfind('\n')
-        .map_or(before.len(), |nl| before.len() - nl - 1)
-        + 1;
+    let column = before.rfind('\n').map_or(before.len(), |nl| before.len() - nl - 1) + 1;
     (line, column)
 }
 
 /// Helpers for `Config::validate` implementations.
 pub fn positive(key: &str, v: f64) -> Result<(), Invalid> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err(Invalid::new(key, format!("must be > 0, got {v}")))
-    }
+    if v.is_finite() && v > 0.0 { Ok(()) } else { Err(Invalid::new(key, format!("must be > 0, got {v}"))) }
 }
 
 pub fn non_negative(key: &str, v: f64) -> Result<(), Invalid> {
-    if v.is_finite() && v >= 0.0 {
-        Ok(())
-    } else {
-        Err(Invalid::new(key, format!("must be ≥ 0, got {v}")))
-    }
+    if v.is_finite() && v >= 0.0 { Ok(()) } else { Err(Invalid::new(key, format!("must be ≥ 0, got {v}"))) }
 }
 
 pub fn in_range(key: &str, v: f64, min: f64, max: f64) -> Result<(), Invalid> {
     if v.is_finite() && (min..=max).contains(&v) {
         Ok(())
     } else {
-        Err(Invalid::new(
-            key,
-            format!("must be in [{min}, {max}], got {v}"),
-        ))
+        Err(Invalid::new(key, format!("must be in [{min}, {max}], got {v}")))
     }
 }
 
@@ -159,10 +111,7 @@ mod tests {
     }
     impl Default for Limits {
         fn default() -> Self {
-            Self {
-                v_max_mps: 0.15,
-                deadline_ms: 100,
-            }
+            Self { v_max_mps: 0.15, deadline_ms: 100 }
         }
     }
 
@@ -185,21 +134,13 @@ mod tests {
     #[test]
     fn defaults_fill_what_is_missing() {
         let c = p("[limits]\ndeadline_ms = 50\n").unwrap();
-        assert_eq!(
-            c.limits,
-            Limits {
-                v_max_mps: 0.15,
-                deadline_ms: 50
-            }
-        );
+        assert_eq!(c.limits, Limits { v_max_mps: 0.15, deadline_ms: 50 });
         assert_eq!(load::<Cfg>(None).unwrap(), Cfg::default());
     }
 
     #[test]
     fn wrong_type_names_file_line_and_key() {
-        let e = p("name = \"x\"\n[limits]\ndeadline_ms = \"soon\"\n")
-            .unwrap_err()
-            .to_string();
+        let e = p("name = \"x\"\n[limits]\ndeadline_ms = \"soon\"\n").unwrap_err().to_string();
         assert!(e.starts_with("svc.toml:3:"), "{e}");
         assert!(e.contains("limits.deadline_ms"), "{e}");
     }
@@ -220,11 +161,7 @@ mod tests {
     #[test]
     fn missing_file_names_file() {
         let e = load::<Cfg>(Some(Path::new("/nonexistent/safenav.toml"))).unwrap_err();
-        assert!(
-            e.to_string()
-                .starts_with("/nonexistent/safenav.toml: cannot read"),
-            "{e}"
-        );
+        assert!(e.to_string().starts_with("/nonexistent/safenav.toml: cannot read"), "{e}");
     }
 
     #[test]

@@ -32,10 +32,7 @@ pub struct IpcError {
 
 fn err(what: impl Into<String>) -> impl FnOnce(&dyn Debug) -> IpcError {
     let what = what.into();
-    move |cause| IpcError {
-        what,
-        cause: format!("{cause:?}"),
-    }
+    move |cause| IpcError { what, cause: format!("{cause:?}") }
 }
 
 macro_rules! ipc_try {
@@ -61,9 +58,7 @@ impl Domain {
     pub fn new(name: &str) -> Result<Self, IpcError> {
         let ok = !name.is_empty()
             && name.len() <= 32
-            && name
-                .bytes()
-                .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+            && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
         if ok {
             Ok(Self(name.to_owned()))
         } else {
@@ -87,14 +82,9 @@ impl Domain {
     pub fn iceoryx_config(&self) -> Result<iceoryx2::config::Config, IpcError> {
         let mut config = iceoryx2::config::Config::default();
         let prefix = format!("{}_", self.0);
-        config.global.prefix =
-            ipc_try!(FileName::new(prefix.as_bytes()), "domain prefix {prefix:?}")?;
+        config.global.prefix = ipc_try!(FileName::new(prefix.as_bytes()), "domain prefix {prefix:?}")?;
         if let Ok(root) = std::env::var(Self::ROOT_ENV) {
-            let root = if root.ends_with('/') {
-                root
-            } else {
-                format!("{root}/")
-            };
+            let root = if root.ends_with('/') { root } else { format!("{root}/") };
             let path = ipc_try!(Path::new(root.as_bytes()), "{} = {root:?}", Self::ROOT_ENV)?;
             config.global.set_root_path(&path);
         }
@@ -124,10 +114,7 @@ impl Ipc {
             "creating node {node_name:?} in domain {:?}",
             domain.name()
         )?;
-        let ipc = Self {
-            node,
-            domain: domain.clone(),
-        };
+        let ipc = Self { node, domain: domain.clone() };
         ipc.cleanup_dead_nodes();
         Ok(ipc)
     }
@@ -148,10 +135,7 @@ impl Ipc {
             tracing::info!(reclaimed = state.cleanups, "cleaned up dead iceoryx2 nodes");
         }
         if state.failed_cleanups > 0 {
-            tracing::warn!(
-                failed = state.failed_cleanups,
-                "could not clean up dead iceoryx2 nodes"
-            );
+            tracing::warn!(failed = state.failed_cleanups, "could not clean up dead iceoryx2 nodes");
         }
         state.cleanups
     }
@@ -182,12 +166,16 @@ impl Ipc {
         alive
     }
 
+    /// A handle that finds and reclaims dead processes of this domain without borrowing
+    /// the node (usable inside the event loop).
+    pub fn reaper(&self) -> Reaper {
+        Reaper { config: self.node.config().clone() }
+    }
+
     /// A WaitSet for this process's event loop.
     pub fn waitset(&self) -> Result<WaitSet<Svc>, IpcError> {
         ipc_try!(
-            WaitSetBuilder::new()
-                .signal_handling_mode(SignalHandlingMode::Disabled)
-                .create::<Svc>(),
+            WaitSetBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<Svc>(),
             "creating WaitSet"
         )
     }
@@ -234,47 +222,25 @@ impl Ipc {
     pub fn publisher<M: Message>(&self, producer: Producer) -> Result<Publisher<M>, IpcError> {
         let pubsub = self.pubsub::<M>()?;
         let events = self.events::<M>()?;
-        let publisher = ipc_try!(
-            pubsub.publisher_builder().max_loaned_samples(2).create(),
-            "creating publisher on {}",
-            M::TOPIC
-        )?;
+        let publisher =
+            ipc_try!(pubsub.publisher_builder().max_loaned_samples(2).create(), "creating publisher on {}", M::TOPIC)?;
         let notifier = ipc_try!(
-            events
-                .notifier_builder()
-                .default_event_id(EventId::new(event::DATA))
-                .create(),
+            events.notifier_builder().default_event_id(EventId::new(event::DATA)).create(),
             "creating notifier on {}",
             M::TOPIC
         )?;
-        Ok(Publisher {
-            publisher,
-            notifier,
-            producer,
-            seq: 0,
-            subscribers_seen: 0,
-            _pubsub: pubsub,
-            _events: events,
-        })
+        Ok(Publisher { publisher, notifier, producer, seq: 0, subscribers_seen: 0, _pubsub: pubsub, _events: events })
     }
 
     pub fn subscriber<M: Message>(&self) -> Result<Subscriber<M>, IpcError> {
         let pubsub = self.pubsub::<M>()?;
         let events = self.events::<M>()?;
         let subscriber = ipc_try!(
-            pubsub
-                .subscriber_builder()
-                .buffer_size(M::QOS.buffer)
-                .history_request(M::QOS.history)
-                .create(),
+            pubsub.subscriber_builder().buffer_size(M::QOS.buffer).history_request(M::QOS.history).create(),
             "creating subscriber on {}",
             M::TOPIC
         )?;
-        let listener = ipc_try!(
-            events.listener_builder().create(),
-            "creating listener on {}",
-            M::TOPIC
-        )?;
+        let listener = ipc_try!(events.listener_builder().create(), "creating listener on {}", M::TOPIC)?;
         Ok(Subscriber {
             subscriber,
             listener,
@@ -284,6 +250,31 @@ impl Ipc {
             _pubsub: pubsub,
             _events: events,
         })
+    }
+}
+
+/// Finds dead nodes (processes that ended without cleaning up, e.g. SIGKILL) and removes
+/// their iceoryx2 resources, which makes iceoryx2 send `NOTIFIER_DEAD` to their topics.
+#[derive(Debug, Clone)]
+pub struct Reaper {
+    config: iceoryx2::config::Config,
+}
+
+impl Reaper {
+    /// Names of the dead nodes found (and reclaimed, where possible) by this call.
+    pub fn reap(&self) -> Vec<String> {
+        let mut dead = Vec::new();
+        let _ = Node::<Svc>::list(&self.config, |state| {
+            if let NodeState::Dead(view) = state {
+                let name = view.details().as_ref().map(|d| d.name().to_string());
+                dead.push(name.unwrap_or_else(|| "<unnamed>".into()));
+                if let Err(e) = view.try_remove_stale_resources() {
+                    tracing::warn!("cannot reclaim a dead node's resources: {e:?}");
+                }
+            }
+            CallbackProgression::Continue
+        });
+        dead
     }
 }
 
@@ -309,11 +300,7 @@ impl<M: Message> Publisher<M> {
     /// Like [`publish`](Self::publish), but `fill` writes the message directly into shared
     /// memory (no copy of large messages).
     pub fn publish_with(&mut self, fill: impl FnOnce(&mut M)) -> Result<u64, IpcError> {
-        let mut sample = ipc_try!(
-            self.publisher.loan_uninit(),
-            "loaning a sample on {}",
-            M::TOPIC
-        )?;
+        let mut sample = ipc_try!(self.publisher.loan_uninit(), "loaning a sample on {}", M::TOPIC)?;
         sample.payload_mut().write(M::default());
         // SAFETY: the payload was fully initialised by the write above.
         let mut sample = unsafe { sample.assume_init() };
@@ -336,11 +323,7 @@ impl<M: Message> Publisher<M> {
     /// Sends `msg` with its header exactly as given (sequence, stamps, producer): for
     /// replaying recorded data and for rogue-publisher tests. Services use `publish`.
     pub fn publish_verbatim(&mut self, msg: &M) -> Result<(), IpcError> {
-        let sample = ipc_try!(
-            self.publisher.loan_uninit(),
-            "loaning a sample on {}",
-            M::TOPIC
-        )?;
+        let sample = ipc_try!(self.publisher.loan_uninit(), "loaning a sample on {}", M::TOPIC)?;
         ipc_try!(sample.write_payload(*msg).send(), "sending on {}", M::TOPIC)?;
         ipc_try!(self.notifier.notify(), "notifying on {}", M::TOPIC)?;
         Ok(())
@@ -353,11 +336,7 @@ impl<M: Message> Publisher<M> {
         use iceoryx2::port::update_connections::UpdateConnections;
         let subscribers = self._pubsub.dynamic_config().number_of_subscribers();
         if subscribers > self.subscribers_seen {
-            ipc_try!(
-                self.publisher.update_connections(),
-                "updating connections on {}",
-                M::TOPIC
-            )?;
+            ipc_try!(self.publisher.update_connections(), "updating connections on {}", M::TOPIC)?;
             // Wake the newcomer: its history sample is waiting.
             ipc_try!(self.notifier.notify(), "notifying on {}", M::TOPIC)?;
         }
@@ -415,11 +394,7 @@ impl<M: Message> Subscriber<M> {
             let Some(sample) = sample else { break };
             let publisher = sample.header().publisher_id();
             let msg: &M = &sample;
-            let verdict = msg.validate().and_then(|()| {
-                self.sequence
-                    .borrow_mut()
-                    .check(publisher, msg.header().seq)
-            });
+            let verdict = msg.validate().and_then(|()| self.sequence.borrow_mut().check(publisher, msg.header().seq));
             match verdict {
                 Ok(()) => {
                     self.received.set(self.received.get() + 1);
@@ -458,13 +433,7 @@ impl<M: Message> Subscriber<M> {
         let n = self.rejected.get();
         if n <= 10 || n.is_multiple_of(100) {
             let producer = Producer::from_u32(producer).map_or("unknown", Producer::as_str);
-            tracing::warn!(
-                topic = M::TOPIC,
-                producer,
-                rejected_total = n,
-                "rejected {} message: {e}",
-                M::SHORT
-            );
+            tracing::warn!(topic = M::TOPIC, producer, rejected_total = n, "rejected {} message: {e}", M::SHORT);
         }
     }
 }
@@ -472,8 +441,5 @@ impl<M: Message> Subscriber<M> {
 /// Publisher and subscriber counts of a topic, for `safenav topics`.
 pub fn topic_ports<M: Message>(ipc: &Ipc) -> Result<(usize, usize), IpcError> {
     let f = ipc.pubsub::<M>()?;
-    Ok((
-        f.dynamic_config().number_of_publishers(),
-        f.dynamic_config().number_of_subscribers(),
-    ))
+    Ok((f.dynamic_config().number_of_publishers(), f.dynamic_config().number_of_subscribers()))
 }

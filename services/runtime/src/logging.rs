@@ -8,9 +8,7 @@ use tracing_subscriber::prelude::*;
 
 /// Installs the global subscriber; later calls are ignored.
 pub fn init(identifier: &str, filter: Option<&str>) {
-    let filter_text = filter
-        .map(str::to_owned)
-        .unwrap_or_else(|| "info".to_owned());
+    let filter_text = filter.map(str::to_owned).unwrap_or_else(|| "info".to_owned());
     let filter = EnvFilter::try_new(&filter_text).unwrap_or_else(|e| {
         eprintln!("{identifier}: invalid log filter {filter_text:?} ({e}); using `info`");
         EnvFilter::new("info")
@@ -26,18 +24,12 @@ pub fn init(identifier: &str, filter: Option<&str>) {
         && let Ok(journald) = tracing_journald::layer()
     {
         let journald = journald.with_syslog_identifier(identifier.to_owned());
-        let _ = tracing_subscriber::registry()
-            .with(filter)
-            .with(journald)
-            .try_init();
+        let _ = tracing_subscriber::registry().with(filter).with(journald).try_init();
         return;
     }
     let stderr = tracing_subscriber::fmt::layer()
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .with_target(false);
-    let _ = tracing_subscriber::registry()
-        .with(filter)
-        .with(stderr)
-        .try_init();
+    let _ = tracing_subscriber::registry().with(filter).with(stderr).try_init();
 }

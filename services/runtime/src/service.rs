@@ -6,7 +6,7 @@
 //! let ws = rt.ipc().waitset()?;
 //! let imu_guard = ws.attach_notification(imu.listener())?;
 //! rt.ready();                                                    // READY=1
-//! let exit = rt.run(&ws, |id, stats| { … CallbackProgression::Continue })?;
+//! let exit = rt.run(&ws, None, |wake, stats| { … CallbackProgression::Continue })?;
 //! ```
 //!
 //! [`Runtime::run`] sleeps in the WaitSet until an attachment fires, a signal arrives, or
@@ -84,6 +84,56 @@ impl Stats {
     }
 }
 
+/// What woke the event loop.
+#[derive(Debug, Clone, Copy)]
+pub enum Wake<'a> {
+    /// A WaitSet attachment fired (data, a missed deadline, an interval).
+    Event(&'a WaitSetAttachmentId<Svc>),
+    /// The [`Timer`] passed to [`Runtime::run`] is due.
+    Timer,
+}
+
+impl Wake<'_> {
+    /// Data arrived on (or the interval of) this attachment.
+    pub fn has_event_from(&self, guard: &WaitSetGuard<'_, '_, Svc>) -> bool {
+        matches!(self, Wake::Event(id) if id.has_event_from(guard))
+    }
+
+    /// This attachment's deadline passed without data.
+    pub fn has_missed_deadline(&self, guard: &WaitSetGuard<'_, '_, Svc>) -> bool {
+        matches!(self, Wake::Event(id) if id.has_missed_deadline(guard))
+    }
+}
+
+/// A one-shot wake-up at a `CLOCK_MONOTONIC` instant, settable from inside the callback.
+#[derive(Debug, Default)]
+pub struct Timer(std::cell::Cell<Option<u64>>);
+
+impl Timer {
+    /// Wake at `at_ns` (replaces an earlier setting).
+    pub fn set_at_ns(&self, at_ns: u64) {
+        self.0.set(Some(at_ns));
+    }
+
+    pub fn clear(&self) {
+        self.0.set(None);
+    }
+
+    pub fn due_ns(&self) -> Option<u64> {
+        self.0.get()
+    }
+
+    fn take_if_due(&self, now_ns: u64) -> bool {
+        match self.0.get() {
+            Some(at) if at <= now_ns => {
+                self.0.set(None);
+                true
+            }
+            _ => false,
+        }
+    }
+}
+
 /// How [`Runtime::run`] ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Exit {
@@ -109,16 +159,13 @@ pub struct Runtime {
 
 impl Runtime {
     /// Logging, signal handlers, the iceoryx2 node (with dead-node cleanup) and the health
-    /// publisher. The node is named after the producer (`ekf`, `nmpc`, …).
+    /// publisher. The node is named after the producer in lower case (`ekf`, `nmpc`, …):
+    /// the watchdog recognises dead processes by these names.
     pub fn start(producer: Producer, args: &CommonArgs) -> Result<Self, StartError> {
-        Self::start_named(producer, producer.as_str(), args)
+        Self::start_named(producer, &producer.as_str().to_lowercase(), args)
     }
 
-    pub fn start_named(
-        producer: Producer,
-        name: &str,
-        args: &CommonArgs,
-    ) -> Result<Self, StartError> {
+    pub fn start_named(producer: Producer, name: &str, args: &CommonArgs) -> Result<Self, StartError> {
         logging::init(name, args.log.as_deref());
         let shutdown = std::rc::Rc::new(Shutdown::install().map_err(StartError::Signals)?);
         let domain = Domain::new(&args.domain)?;
@@ -127,20 +174,13 @@ impl Runtime {
         let now = Instant::now();
         // Ping systemd at half its timeout, as sd_watchdog_enabled(3) recommends.
         let watchdog_period = systemd::watchdog_timeout().map(|t| t / 2);
-        tracing::info!(
-            domain = domain.name(),
-            pid = std::process::id(),
-            "{name} starting"
-        );
+        tracing::info!(domain = domain.name(), pid = std::process::id(), "{name} starting");
         let mut rt = Self {
             producer,
             ipc,
             shutdown,
             health,
-            stats: Stats {
-                state: Some(HealthState::Starting),
-                ..Stats::default()
-            },
+            stats: Stats { state: Some(HealthState::Starting), ..Stats::default() },
             started: now,
             loops: 0,
             health_period: Duration::from_secs(1),
@@ -181,22 +221,27 @@ impl Runtime {
         }
     }
 
-    /// Runs the event loop until SIGTERM/SIGINT or the callback stops it.
-    pub fn run<F>(&mut self, ws: &WaitSet<Svc>, mut on_event: F) -> Result<Exit, IpcError>
+    /// Runs the event loop until SIGTERM/SIGINT or the callback stops it. The callback gets
+    /// every WaitSet wake-up ([`Wake::Event`]) and, when `timer` is given and due,
+    /// [`Wake::Timer`] (a one-shot instant, e.g. a command's expiry, that WaitSet intervals
+    /// cannot express).
+    pub fn run<F>(&mut self, ws: &WaitSet<Svc>, timer: Option<&Timer>, mut on_event: F) -> Result<Exit, IpcError>
     where
-        F: FnMut(WaitSetAttachmentId<Svc>, &mut Stats) -> CallbackProgression,
+        F: FnMut(Wake<'_>, &mut Stats) -> CallbackProgression,
     {
         // A local handle: the guard borrows it, not `self`, which `periodic` needs.
         let shutdown = self.shutdown.clone();
-        let signals = ws.attach_notification(&*shutdown).map_err(|e| IpcError {
-            what: "attaching the signal socket".into(),
-            cause: format!("{e:?}"),
-        })?;
+        let signals = ws
+            .attach_notification(&*shutdown)
+            .map_err(|e| IpcError { what: "attaching the signal socket".into(), cause: format!("{e:?}") })?;
         let result = loop {
             if let Some(sig) = self.shutdown.requested() {
                 break Ok(Exit::Signal(sig));
             }
-            let timeout = self.until_periodic();
+            let mut timeout = self.until_periodic();
+            if let Some(at) = timer.and_then(Timer::due_ns) {
+                timeout = timeout.min(Duration::from_nanos(at.saturating_sub(ipc_types::now_ns())));
+            }
             let stats = &mut self.stats;
             let outcome = ws.wait_and_process_once_with_timeout(
                 |id| {
@@ -204,7 +249,7 @@ impl Runtime {
                         shutdown.drain();
                         return CallbackProgression::Stop;
                     }
-                    on_event(id, stats)
+                    on_event(Wake::Event(&id), stats)
                 },
                 timeout,
             );
@@ -215,11 +260,14 @@ impl Runtime {
                 }
                 Ok(_) => {}
                 Err(e) => {
-                    break Err(IpcError {
-                        what: "waiting in the event loop".into(),
-                        cause: format!("{e:?}"),
-                    });
+                    break Err(IpcError { what: "waiting in the event loop".into(), cause: format!("{e:?}") });
                 }
+            }
+            if let Some(t) = timer
+                && t.take_if_due(ipc_types::now_ns())
+                && on_event(Wake::Timer, &mut self.stats) == CallbackProgression::Stop
+            {
+                break Ok(Exit::Stopped);
             }
             self.periodic();
         };
@@ -248,6 +296,8 @@ impl Runtime {
         }
         if now >= self.next_health {
             self.publish_health();
+        } else if let Err(e) = self.health.deliver_history() {
+            tracing::debug!("delivering health history: {e}");
         }
     }
 

@@ -40,10 +40,7 @@ mod tests {
     fn nearest_rank() {
         let mut v: Vec<f64> = (1..=100).rev().map(f64::from).collect();
         let s = Summary::of(&mut v).unwrap();
-        assert_eq!(
-            (s.count, s.p50, s.p90, s.p99, s.max),
-            (100, 50.0, 90.0, 99.0, 100.0)
-        );
+        assert_eq!((s.count, s.p50, s.p90, s.p99, s.max), (100, 50.0, 90.0, 99.0, 100.0));
         assert_eq!(s.mean, 50.5);
         assert!(Summary::of(&mut vec![]).is_none());
         assert_eq!(Summary::of(&mut vec![f64::NAN, 3.0]).unwrap().p99, 3.0);

@@ -143,14 +143,7 @@ impl ToJson for SafetyState {
             .iter()
             .map(|w| {
                 let age = self.input_age_ns[(w.code() - 1) as usize];
-                (
-                    w.to_string(),
-                    if age == u64::MAX {
-                        Value::Null
-                    } else {
-                        json!(age)
-                    },
-                )
+                (w.to_string(), if age == u64::MAX { Value::Null } else { json!(age) })
             })
             .collect();
         json!({

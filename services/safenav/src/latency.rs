@@ -29,14 +29,9 @@ fn us(ns: u64) -> f64 {
     ns as f64 / 1e3
 }
 
-pub fn run(
-    ipc: &Ipc,
-    shutdown: &Shutdown,
-    duration: f64,
-    json_out: bool,
-) -> Result<i32, Box<dyn std::error::Error>> {
-    let duration = Duration::try_from_secs_f64(duration)
-        .map_err(|_| format!("--duration must be ≥ 0 s, got {duration}"))?;
+pub fn run(ipc: &Ipc, shutdown: &Shutdown, duration: f64, json_out: bool) -> Result<i32, Box<dyn std::error::Error>> {
+    let duration =
+        Duration::try_from_secs_f64(duration).map_err(|_| format!("--duration must be ≥ 0 s, got {duration}"))?;
     let mut taps: Vec<Box<dyn Tap>> = Vec::new();
     for t in ipc_types::topics::ALL {
         if let Some(tap) = tap::open(ipc, t.short) {
@@ -49,12 +44,10 @@ pub fn run(
         let s = &mut samples[i];
         s.transport.push(us(now_ns().saturating_sub(h.stamp_ns)));
         if h.trigger_stamp_ns != 0 {
-            s.hop
-                .push(us(h.stamp_ns.saturating_sub(h.trigger_stamp_ns)));
+            s.hop.push(us(h.stamp_ns.saturating_sub(h.trigger_stamp_ns)));
         }
         if h.source_stamp_ns != h.stamp_ns {
-            s.source_age
-                .push(us(h.stamp_ns.saturating_sub(h.source_stamp_ns)));
+            s.source_age.push(us(h.stamp_ns.saturating_sub(h.source_stamp_ns)));
         }
         true
     })?;
@@ -104,10 +97,7 @@ pub fn run(
         print_table(&report);
     }
     if total == 0 {
-        eprintln!(
-            "safenav: no traffic in domain {:?} within {secs:.1} s: is the stack running?",
-            ipc.domain().name()
-        );
+        eprintln!("safenav: no traffic in domain {:?} within {secs:.1} s: is the stack running?", ipc.domain().name());
         return Ok(exit::FAILURE);
     }
     Ok(exit::OK)
@@ -119,13 +109,7 @@ fn print_table(report: &Value) {
             return format!("{:>31}", "-");
         }
         let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
-        format!(
-            "{:>7.1}/{:>7.1}/{:>7.1}/{:>7.1}",
-            f("p50"),
-            f("p90"),
-            f("p99"),
-            f("max")
-        )
+        format!("{:>7.1}/{:>7.1}/{:>7.1}/{:>7.1}", f("p50"), f("p90"), f("p99"), f("max"))
     };
     println!(
         "latency over {:.1} s in domain {} (µs, p50/p90/p99/max)",

@@ -19,11 +19,7 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 #[derive(Parser, Debug)]
-#[command(
-    name = "safenav",
-    version,
-    about = "Inspect and measure a running safenav stack"
-)]
+#[command(name = "safenav", version, about = "Inspect and measure a running safenav stack")]
 struct Cli {
     /// iceoryx2 domain of the stack to look at.
     #[arg(long, global = true, env = Domain::ENV, default_value = Domain::DEFAULT)]
@@ -89,19 +85,13 @@ fn run(cli: Cli) -> Result<i32, Box<dyn std::error::Error>> {
     let shutdown = Shutdown::install()?;
     match cli.command {
         Command::Topics { window, json } => topics(&ipc, &shutdown, window, json),
-        Command::Echo {
-            topic,
-            count,
-            timeout,
-            json,
-        } => echo(&ipc, &shutdown, &topic, count, timeout, json),
+        Command::Echo { topic, count, timeout, json } => echo(&ipc, &shutdown, &topic, count, timeout, json),
         Command::Latency { duration, json } => latency::run(&ipc, &shutdown, duration, json),
     }
 }
 
 fn seconds(s: f64, what: &str) -> Result<Duration, String> {
-    Duration::try_from_secs_f64(s)
-        .map_err(|_| format!("{what} must be a non-negative number of seconds, got {s}"))
+    Duration::try_from_secs_f64(s).map_err(|_| format!("{what} must be a non-negative number of seconds, got {s}"))
 }
 
 fn echo(
@@ -114,28 +104,18 @@ fn echo(
 ) -> Result<i32, Box<dyn std::error::Error>> {
     let Some(tap) = tap::open(ipc, topic) else {
         let names: Vec<_> = ipc_types::topics::ALL.iter().map(|t| t.short).collect();
-        eprintln!(
-            "safenav: unknown topic {topic:?}; topics are: {}",
-            names.join(", ")
-        );
+        eprintln!("safenav: unknown topic {topic:?}; topics are: {}", names.join(", "));
         return Ok(exit::USAGE);
     };
     let taps = [tap?];
-    let duration = timeout
-        .map(|t| seconds(t, "--timeout"))
-        .transpose()?
-        .unwrap_or(Duration::MAX);
+    let duration = timeout.map(|t| seconds(t, "--timeout")).transpose()?.unwrap_or(Duration::MAX);
     let want = count.unwrap_or(u64::MAX);
     let mut printed = 0u64;
     let mut out = std::io::stdout().lock();
     use std::io::Write;
     let end = tap::pump(ipc, &taps, shutdown, duration, false, |_, _, m| {
         let v = m.to_json();
-        let text = if json {
-            v.to_string()
-        } else {
-            serde_json::to_string_pretty(&v).unwrap_or_default()
-        };
+        let text = if json { v.to_string() } else { serde_json::to_string_pretty(&v).unwrap_or_default() };
         let _ = writeln!(out, "{text}");
         let _ = out.flush();
         printed += 1;
@@ -148,18 +128,10 @@ fn echo(
     Ok(exit::OK)
 }
 
-fn topics(
-    ipc: &Ipc,
-    shutdown: &Shutdown,
-    window: f64,
-    json: bool,
-) -> Result<i32, Box<dyn std::error::Error>> {
+fn topics(ipc: &Ipc, shutdown: &Shutdown, window: f64, json: bool) -> Result<i32, Box<dyn std::error::Error>> {
     let window = seconds(window, "--window")?;
     // Probe first, so neither the counts nor the list include this tool's own subscribers.
-    let present: Vec<_> = ipc_types::topics::ALL
-        .iter()
-        .filter_map(|t| tap::ports(ipc, t).map(|p| (t, p)))
-        .collect();
+    let present: Vec<_> = ipc_types::topics::ALL.iter().filter_map(|t| tap::ports(ipc, t).map(|p| (t, p))).collect();
     let mut taps = Vec::new();
     for (t, _) in &present {
         if let Some(tap) = tap::open(ipc, t.short) {
@@ -201,20 +173,9 @@ fn topics(
             present.len(),
             ipc_types::topics::ALL.len()
         );
-        println!(
-            "{:<26} {:<16} {:>7} {:>4} {:>4} {:>9}",
-            "TOPIC", "TYPE", "BYTES", "PUB", "SUB", "RATE Hz"
-        );
+        println!("{:<26} {:<16} {:>7} {:>4} {:>4} {:>9}", "TOPIC", "TYPE", "BYTES", "PUB", "SUB", "RATE Hz");
         for ((t, (p, s)), c) in present.iter().zip(counts.iter()) {
-            println!(
-                "{:<26} {:<16} {:>7} {:>4} {:>4} {:>9.1}",
-                t.name,
-                t.type_name,
-                t.size,
-                p,
-                s,
-                *c as f64 / secs
-            );
+            println!("{:<26} {:<16} {:>7} {:>4} {:>4} {:>9.1}", t.name, t.type_name, t.size, p, s, *c as f64 / secs);
         }
         println!("nodes alive: {}", alive.join(", "));
         if !dead.is_empty() {

@@ -44,12 +44,7 @@ pub fn ports(ipc: &Ipc, info: &TopicInfo) -> Option<(usize, usize)> {
     fn probe<M: Message>(ipc: &Ipc) -> Option<(usize, usize)> {
         use iceoryx2::service::port_factory::PortFactory;
         let name = ServiceName::new(M::TOPIC).ok()?;
-        let svc = ipc
-            .node()
-            .service_builder(&name)
-            .publish_subscribe::<M>()
-            .open()
-            .ok()?;
+        let svc = ipc.node().service_builder(&name).publish_subscribe::<M>().open().ok()?;
         let d = svc.dynamic_config();
         Some((d.number_of_publishers(), d.number_of_subscribers()))
     }
@@ -62,8 +57,7 @@ mod tests {
     fn every_listed_topic_has_a_type() {
         for t in ipc_types::topics::ALL {
             assert!(
-                ipc_types::with_topic!(t.short, M => core::mem::size_of::<M>() == t.size)
-                    == Some(true),
+                ipc_types::with_topic!(t.short, M => core::mem::size_of::<M>() == t.size) == Some(true),
                 "{}",
                 t.short
             );
@@ -100,9 +94,7 @@ pub fn pump(
         .map(|t| ws.attach_notification(t.listener()))
         .collect::<Result<_, _>>()
         .map_err(|e| format!("attaching listeners: {e:?}"))?;
-    let _sig = ws
-        .attach_notification(shutdown)
-        .map_err(|e| format!("attaching signals: {e:?}"))?;
+    let _sig = ws.attach_notification(shutdown).map_err(|e| format!("attaching signals: {e:?}"))?;
     let mut pending = vec![true; taps.len()];
     loop {
         for (i, t) in taps.iter().enumerate() {

@@ -21,6 +21,10 @@ use std::time::Duration;
 struct Cli {
     #[command(flatten)]
     common: CommonArgs,
+    /// iceoryx2 node name: lets a stand-in pose as the process it replaces (e.g. `nmpc`),
+    /// which the watchdog recognises by name.
+    #[arg(long, default_value = "standin")]
+    name: String,
     #[command(subcommand)]
     command: Cmd,
 }
@@ -48,6 +52,14 @@ enum Cmd {
         count: Option<u64>,
         #[arg(long, value_enum)]
         corrupt: Option<Corrupt>,
+        /// For `command`: the forward speed to command (m/s).
+        #[arg(long)]
+        v: Option<f64>,
+        /// After this many messages, slow down to `--slow-rate` (a controller that turns late).
+        #[arg(long)]
+        slow_after: Option<u64>,
+        #[arg(long, default_value_t = 1.0)]
+        slow_rate: f64,
     },
     Relay {
         #[arg(long)]
@@ -59,7 +71,7 @@ enum Cmd {
 
 fn main() {
     let cli = Cli::parse();
-    let mut rt = match Runtime::start_named(Producer::Test, "standin", &cli.common) {
+    let mut rt = match Runtime::start_named(producer_named(&cli.name), &cli.name, &cli.common) {
         Ok(rt) => rt,
         Err(e) => {
             eprintln!("standin: {e}");
@@ -67,18 +79,16 @@ fn main() {
         }
     };
     let result = match &cli.command {
-        Cmd::Publish {
-            topic,
-            rate,
-            count,
-            corrupt,
-        } => {
-            let period = Duration::from_secs_f64(1.0 / rate.max(0.01));
-            with_topic!(topic.as_str(), M => publish::<M>(&mut rt, period, *count, *corrupt))
+        Cmd::Publish { topic, rate, count, corrupt, v, slow_after, slow_rate } => {
+            let pace = Pace {
+                period: Duration::from_secs_f64(1.0 / rate.max(0.01)),
+                slow_after: slow_after.unwrap_or(u64::MAX),
+                slow_period: Duration::from_secs_f64(1.0 / slow_rate.max(0.01)),
+            };
+            with_topic!(topic.as_str(), M => publish::<M>(&mut rt, pace, *count, *corrupt, *v))
         }
         Cmd::Relay { from, to } => {
-            with_topic!(from.as_str(), A => with_topic!(to.as_str(), B => relay::<A, B>(&mut rt)))
-                .flatten()
+            with_topic!(from.as_str(), A => with_topic!(to.as_str(), B => relay::<A, B>(&mut rt))).flatten()
         }
     };
     let code = match result {
@@ -91,28 +101,50 @@ fn main() {
     std::process::exit(code);
 }
 
+/// A stand-in named like a service (`nmpc`, `ekf`, …) also speaks as that producer, so
+/// the watchdog treats it as the real one (pid watching, health).
+fn producer_named(name: &str) -> Producer {
+    Producer::ALL.iter().copied().find(|p| p.as_str().eq_ignore_ascii_case(name)).unwrap_or(Producer::Test)
+}
+
 fn attach_err(e: impl std::fmt::Debug) -> IpcError {
-    IpcError {
-        what: "attaching to the WaitSet".into(),
-        cause: format!("{e:?}"),
-    }
+    IpcError { what: "attaching to the WaitSet".into(), cause: format!("{e:?}") }
+}
+
+/// When a `publish` stand-in sends.
+struct Pace {
+    period: Duration,
+    slow_after: u64,
+    slow_period: Duration,
 }
 
 fn publish<M: Message + Synth>(
     rt: &mut Runtime,
-    period: Duration,
+    pace: Pace,
     count: Option<u64>,
     corrupt: Option<Corrupt>,
+    v: Option<f64>,
 ) -> Result<Exit, IpcError> {
-    let mut publisher = rt.ipc().publisher::<M>(Producer::Test)?;
+    let mut publisher = rt.ipc().publisher::<M>(rt.producer())?;
     let ws = rt.ipc().waitset()?;
-    let tick = ws.attach_interval(period).map_err(attach_err)?;
+    // Tick often enough for both paces; send when the current period has elapsed, so a
+    // stand-in resumed after SIGSTOP sends one message, not a burst of missed ticks.
+    let tick = ws.attach_interval(pace.period.min(pace.slow_period) / 4).map_err(attach_err)?;
     rt.ready();
+    let mut last_sent: Option<std::time::Instant> = None;
     let mut i = 0u64;
     let limit = count.unwrap_or(u64::MAX);
-    rt.run(&ws, |id, stats| {
+    let rt_producer = rt.producer();
+    rt.run(&ws, None, |id, stats| {
         if !id.has_event_from(&tick) {
             return CallbackProgression::Continue;
+        }
+        let period = if i >= pace.slow_after { pace.slow_period } else { pace.period };
+        match last_sent {
+            Some(t) if t.elapsed() + pace.period.min(pace.slow_period) / 8 < period => {
+                return CallbackProgression::Continue;
+            }
+            _ => {}
         }
         if i >= limit {
             if let Err(e) = publisher.deliver_history() {
@@ -121,7 +153,15 @@ fn publish<M: Message + Synth>(
             return CallbackProgression::Continue;
         }
         i += 1;
+        last_sent = Some(match last_sent {
+            // Keep the cadence drift-free while on time; restart it after a stall.
+            Some(t) if t.elapsed() < period * 2 => t + period,
+            _ => std::time::Instant::now(),
+        });
         let mut m = M::synth(i);
+        if let Some(v) = v {
+            m.set_speed(v);
+        }
         let sent = match corrupt {
             None => publisher.publish(&m).map(drop),
             Some(Corrupt::Nan) => {
@@ -131,17 +171,9 @@ fn publish<M: Message + Synth>(
             Some(c) => {
                 let now = now_ns();
                 let h = m.header_mut();
-                h.producer = Producer::Test.code();
-                h.seq = if c == Corrupt::Backwards {
-                    1_000_000 - i
-                } else {
-                    i
-                };
-                h.stamp_ns = if c == Corrupt::Future {
-                    now + 1_000_000_000
-                } else {
-                    now
-                };
+                h.producer = rt_producer.code();
+                h.seq = if c == Corrupt::Backwards { 1_000_000 - i } else { i };
+                h.stamp_ns = if c == Corrupt::Future { now + 1_000_000_000 } else { now };
                 h.source_stamp_ns = h.stamp_ns;
                 publisher.publish_verbatim(&m)
             }
@@ -159,13 +191,11 @@ fn publish<M: Message + Synth>(
 
 fn relay<A: Message, B: Message + Synth>(rt: &mut Runtime) -> Result<Exit, IpcError> {
     let input = rt.ipc().subscriber::<A>()?;
-    let mut output = rt.ipc().publisher::<B>(Producer::Test)?;
+    let mut output = rt.ipc().publisher::<B>(rt.producer())?;
     let ws = rt.ipc().waitset()?;
-    let guard = ws
-        .attach_notification(input.listener())
-        .map_err(attach_err)?;
+    let guard = ws.attach_notification(input.listener()).map_err(attach_err)?;
     rt.ready();
-    rt.run(&ws, |id, stats| {
+    rt.run(&ws, None, |id, stats| {
         if !id.has_event_from(&guard) {
             return CallbackProgression::Continue;
         }

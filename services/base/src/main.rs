@@ -1,0 +1,175 @@
+//! `safenav-base`: see the crate documentation (`lib.rs`) for behaviour and config.
+
+use clap::Parser;
+use iceoryx2::prelude::*;
+use ipc_types::{AppliedMotion, ControlCommand, GateReason, Producer, SafetyState, now_ns};
+use safenav_base::{BaseConfig, Inputs, Motion, MotorBackend, backend, gate, wheel_speeds};
+use safenav_runtime::config;
+use safenav_runtime::exit;
+use safenav_runtime::ipc::{IpcError, Publisher};
+use safenav_runtime::service::{CommonArgs, Exit, Runtime, Stats, Timer};
+use std::process::ExitCode;
+use std::time::Duration;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "safenav-base",
+    version,
+    about = "The motion gate: applies a command only when it is valid, fresh and the watchdog says run"
+)]
+struct Args {
+    #[command(flatten)]
+    common: CommonArgs,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    let cfg = match config::load::<BaseConfig>(args.common.config.as_deref()) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("safenav-base: {e}");
+            return ExitCode::from(exit::CONFIG as u8);
+        }
+    };
+    let mut rt = match Runtime::start(Producer::Base, &args.common) {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("safenav-base: {e}");
+            return ExitCode::from(e.exit_code() as u8);
+        }
+    };
+    let result = run(&mut rt, &cfg);
+    ExitCode::from(rt.finish(result) as u8)
+}
+
+fn attach(e: impl std::fmt::Debug) -> IpcError {
+    IpcError { what: "attaching to the WaitSet".into(), cause: format!("{e:?}") }
+}
+
+/// The motor side: backend plus the `applied` topic.
+struct Wheels {
+    cfg: BaseConfig,
+    backend: Box<dyn MotorBackend>,
+    applied: Publisher<AppliedMotion>,
+}
+
+impl Wheels {
+    fn apply(&mut self, m: &Motion, command: Option<&ControlCommand>, stats: &mut Stats) {
+        let (left, right) = wheel_speeds(&self.cfg, m.v_mps, m.omega_radps);
+        if let Err(e) = self.backend.apply(left, right) {
+            tracing::error!("{e}");
+            stats.error(e.to_string());
+        }
+        let mut out = AppliedMotion {
+            v_mps: m.v_mps,
+            omega_radps: m.omega_radps,
+            wheel_left_radps: left,
+            wheel_right_radps: right,
+            command_seq: m.command_seq,
+            gate: m.gate.code(),
+            ..AppliedMotion::default()
+        };
+        if let (GateReason::Applied, Some(c)) = (m.gate, command) {
+            out.header.trigger_stamp_ns = c.header.stamp_ns;
+            out.header.source_stamp_ns = c.header.source_stamp_ns;
+        }
+        match self.applied.publish(&out) {
+            Ok(_) => stats.messages_out += 1,
+            Err(e) => {
+                tracing::error!("publishing applied motion: {e}");
+                stats.error(e.to_string());
+            }
+        }
+    }
+}
+
+fn run(rt: &mut Runtime, cfg: &BaseConfig) -> Result<Exit, IpcError> {
+    let commands = rt.ipc().subscriber::<ControlCommand>()?;
+    let verdicts = rt.ipc().subscriber::<SafetyState>()?;
+    let mut wheels = Wheels {
+        cfg: cfg.clone(),
+        backend: backend(cfg.backend),
+        applied: rt.ipc().publisher::<AppliedMotion>(Producer::Base)?,
+    };
+    let ws = rt.ipc().waitset()?;
+    let cmd_guard = ws.attach_notification(commands.listener()).map_err(attach)?;
+    let safety_guard =
+        ws.attach_deadline(verdicts.listener(), Duration::from_millis(cfg.watchdog_timeout_ms)).map_err(attach)?;
+    let tick = ws.attach_interval(Duration::from_millis(cfg.output_period_ms)).map_err(attach)?;
+    let expiry = Timer::default();
+
+    let mut inputs = Inputs::default();
+    let mut last = Motion::zero(GateReason::NoCommand);
+    wheels.apply(&last, None, &mut rt.stats);
+    rt.ready();
+    tracing::info!(backend = wheels.backend.name(), "base running; wheels at zero until the watchdog says run");
+
+    let result = rt.run(&ws, Some(&expiry), |wake, stats| {
+        let mut periodic = wake.has_event_from(&tick) || matches!(wake, safenav_runtime::service::Wake::Timer);
+        if wake.has_event_from(&cmd_guard) {
+            let mut newest = None;
+            match commands.receive_each(|c| newest = Some(*c)) {
+                Ok(r) => {
+                    stats.count(&r);
+                    if r.rejected > 0 {
+                        // A garbage command means a broken controller: forget its last good one.
+                        inputs.command = None;
+                        inputs.command_rejected = true;
+                    } else if let Some(c) = newest {
+                        inputs.command = Some(c);
+                        inputs.command_rejected = false;
+                        expiry.set_at_ns(c.valid_until_ns);
+                    }
+                }
+                Err(e) => stats.error(e.to_string()),
+            }
+        }
+        if wake.has_event_from(&safety_guard) {
+            match verdicts.receive_latest() {
+                Ok((latest, r)) => {
+                    stats.count(&r);
+                    if let Some(s) = latest {
+                        inputs.safety = Some((s, now_ns()));
+                    }
+                }
+                Err(e) => stats.error(e.to_string()),
+            }
+        }
+        if wake.has_missed_deadline(&safety_guard) {
+            periodic = true;
+        }
+        let m = gate(&wheels.cfg, &inputs, now_ns());
+        if m != last || periodic {
+            if m.gate != last.gate {
+                log_gate_change(&last, &m, stats);
+            }
+            wheels.apply(&m, inputs.command.as_ref(), stats);
+            last = m;
+        }
+        CallbackProgression::Continue
+    });
+    // Whatever ended the loop, the wheels stop.
+    wheels.apply(&Motion::zero(GateReason::Shutdown), None, &mut rt.stats);
+    result
+}
+
+fn log_gate_change(from: &Motion, to: &Motion, stats: &mut Stats) {
+    match to.gate {
+        GateReason::Applied => {
+            stats.counters[0] += 1;
+            tracing::info!(was = %from.gate, "applying commands");
+        }
+        reason => {
+            if from.gate == GateReason::Applied {
+                stats.counters[1] += 1;
+            }
+            if reason == GateReason::WatchdogSilent {
+                stats.counters[2] += 1;
+            }
+            if reason == GateReason::CommandStale {
+                stats.counters[3] += 1;
+            }
+            tracing::warn!(was = %from.gate, "zero applied: {reason}");
+        }
+    }
+}

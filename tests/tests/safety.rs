@@ -1,0 +1,258 @@
+//! The watchdog and the motion gate, with real processes, real signals and real shared
+//! memory: every fault ends in zero motion within its budget, and motion comes back only
+//! when the cause is gone and the controller has delivered fresh commands again.
+//!
+//! The NMPC, EKF and sensors are stand-ins (`standin`); the watchdog and base are the real
+//! services. Figures are printed (run with `--nocapture`) and asserted with the budgets of
+//! the safety requirements.
+
+use ipc_types::{GateReason, SafetyMode, StopReason, now_ns};
+use safenav_runtime::summary::Summary;
+use safenav_tests::stack::{Stack, is_moving, mode_of, stale_motion, stop_after};
+use std::sync::Mutex;
+use std::time::Duration;
+
+/// One stack at a time: the timing budgets hold on two cores, not with two stacks racing.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+const MS: u64 = 1_000_000;
+const UP: Duration = Duration::from_secs(20);
+/// Deadline + 5 ms: the budget from the last valid command to zero applied.
+const STOP_BUDGET_NS: u64 = 105 * MS;
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+#[test]
+fn sigkill_of_the_nmpc_stops_within_the_deadline_50_times() {
+    let _s = serial();
+    let stack = Stack::start();
+    let mut o = stack.observer();
+    let mut latencies = Vec::new();
+    let mut since_kill = Vec::new();
+    for round in 0..50 {
+        let mut nmpc = stack.nmpc(&[]);
+        assert!(o.until_moving(UP), "round {round}: never moved\n{}", stack.logs());
+        // Kill at a random point of the control cycle.
+        std::thread::sleep(Duration::from_millis(37 * round as u64 % 97 + 120));
+        let fault = now_ns();
+        nmpc.signal(libc::SIGKILL);
+        nmpc.wait_timeout(UP).expect("killed");
+        assert!(o.until(UP, |o| o.applied_log.iter().any(|a| a.header.stamp_ns > fault && !is_moving(a))));
+        std::thread::sleep(Duration::from_millis(20));
+        o.poll();
+        let (last_cmd, zero) = stop_after(&o, fault);
+        let latency = zero - last_cmd;
+        assert!(
+            latency <= STOP_BUDGET_NS,
+            "round {round}: zero {:.1} ms after the last command\n{}",
+            latency as f64 / 1e6,
+            stack.logs()
+        );
+        assert!(stale_motion(&o, 100 * MS).is_empty(), "round {round}: motion on a stale command");
+        latencies.push(latency as f64 / 1e6);
+        since_kill.push(zero.saturating_sub(fault) as f64 / 1e6);
+        o.clear();
+    }
+    let s = Summary::of(&mut latencies).unwrap();
+    let k = Summary::of(&mut since_kill).unwrap();
+    println!(
+        "SIGKILL nmpc x{}: last command → zero applied p50 {:.1} ms, p99 {:.1} ms, max {:.1} ms",
+        s.count, s.p50, s.p99, s.max
+    );
+    println!(
+        "SIGKILL nmpc x{}: kill → zero applied p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
+        k.count, k.p50, k.p99, k.max
+    );
+}
+
+#[test]
+fn sigstop_of_the_nmpc_stops_and_sigcont_resumes_after_fresh_commands() {
+    let _s = serial();
+    let stack = Stack::start();
+    let mut o = stack.observer();
+    let nmpc = stack.nmpc(&[]);
+    for round in 0..5 {
+        assert!(o.until_moving(UP), "round {round}: not moving\n{}", stack.logs());
+        std::thread::sleep(Duration::from_millis(150 + 23 * round));
+        let fault = now_ns();
+        nmpc.signal(libc::SIGSTOP);
+        assert!(o.until(UP, |o| o.applied_log.iter().any(|a| a.header.stamp_ns > fault && !is_moving(a))));
+        std::thread::sleep(Duration::from_millis(300));
+        o.poll();
+        let (last_cmd, zero) = stop_after(&o, fault);
+        assert!(
+            zero - last_cmd <= STOP_BUDGET_NS,
+            "zero {:.1} ms after the last command",
+            (zero - last_cmd) as f64 / 1e6
+        );
+        assert!(!o.applied_log.iter().any(|a| a.header.stamp_ns > zero && is_moving(a)), "moved while the NMPC hung");
+        let (mode, reason) = mode_of(o.last_safety().unwrap());
+        assert_eq!(mode, Some(SafetyMode::Stopped));
+        assert_eq!(reason, Some(StopReason::CommandDeadline));
+
+        let cont = now_ns();
+        nmpc.signal(libc::SIGCONT);
+        assert!(o.until_moving(UP), "did not resume after SIGCONT\n{}", stack.logs());
+        let first_motion =
+            o.applied_log.iter().find(|a| a.header.stamp_ns > cont && is_moving(a)).unwrap().header.stamp_ns;
+        let fresh =
+            o.command_log.iter().filter(|c| c.header.stamp_ns > cont && c.header.stamp_ns <= first_motion).count();
+        assert!(fresh >= 3, "resumed after {fresh} fresh commands, needs 3");
+        println!(
+            "SIGSTOP round {round}: zero {:.1} ms after the last command; resumed after {fresh} fresh commands",
+            (zero - last_cmd) as f64 / 1e6
+        );
+        o.clear();
+    }
+}
+
+#[test]
+fn a_late_nmpc_stops_the_robot() {
+    let _s = serial();
+    let stack = Stack::start();
+    let mut o = stack.observer();
+    // On time for 10 commands, then a 150 ms period.
+    let _nmpc = stack.nmpc(&["--slow-after", "10", "--slow-rate", "6.667"]);
+    assert!(o.until_moving(UP), "{}", stack.logs());
+    assert!(
+        o.until(UP, |o| o.last_safety().is_some_and(|s| mode_of(s).1 == Some(StopReason::CommandDeadline))),
+        "{}",
+        stack.logs()
+    );
+    let stopped = now_ns();
+    std::thread::sleep(Duration::from_millis(1500));
+    o.poll();
+    assert!(
+        !o.applied_log.iter().any(|a| a.header.stamp_ns > stopped + 5 * MS && is_moving(a)),
+        "moved with a late controller"
+    );
+    let counters = o.watchdog_counters().expect("watchdog health");
+    assert!(counters[2] >= 5, "deadline misses counted: {counters:?}");
+}
+
+#[test]
+fn a_stale_estimate_stops_the_robot() {
+    let _s = serial();
+    let stack = Stack::start();
+    let mut o = stack.observer();
+    let _nmpc = stack.nmpc(&[]);
+    assert!(o.until_moving(UP), "{}", stack.logs());
+    // A hung EKF: alive (no exit to detect), its estimate just ages.
+    let fault = now_ns();
+    stack.ekf.signal(libc::SIGSTOP);
+    assert!(o.until(UP, |o| o.last_safety().is_some_and(|s| mode_of(s).1 == Some(StopReason::EstimateStale))));
+    let zero = o.applied_log.iter().find(|a| a.header.stamp_ns > fault && !is_moving(a)).unwrap().header.stamp_ns;
+    // Max age 250 ms from the last estimate (≤ 100 ms before the fault), plus the 20 ms tick.
+    assert!(zero - fault <= 300 * MS, "stopped {:.1} ms after the EKF hung", (zero - fault) as f64 / 1e6);
+    stack.ekf.signal(libc::SIGCONT);
+    assert!(o.until_moving(UP), "no resume once the estimate is fresh again");
+}
+
+#[test]
+fn a_silent_sensor_stops_the_robot() {
+    let _s = serial();
+    let stack = Stack::start();
+    let mut o = stack.observer();
+    let _nmpc = stack.nmpc(&[]);
+    assert!(o.until_moving(UP), "{}", stack.logs());
+    let fault = now_ns();
+    stack.imu.signal(libc::SIGSTOP);
+    assert!(o.until(UP, |o| o.last_safety().is_some_and(|s| mode_of(s).1 == Some(StopReason::SensorStale))));
+    let zero = o.applied_log.iter().find(|a| a.header.stamp_ns > fault && !is_moving(a)).unwrap().header.stamp_ns;
+    assert!(zero - fault <= 150 * MS, "stopped {:.1} ms after the IMU went silent", (zero - fault) as f64 / 1e6);
+    stack.imu.signal(libc::SIGCONT);
+    assert!(o.until_moving(UP));
+}
+
+fn watchdog_fault(sig: i32) {
+    let stack = Stack::start();
+    let mut o = stack.observer();
+    let _nmpc = stack.nmpc(&[]);
+    assert!(o.until_moving(UP), "{}", stack.logs());
+    std::thread::sleep(Duration::from_millis(100));
+    o.poll();
+    let fault = now_ns();
+    stack.watchdog.signal(sig);
+    assert!(o.until(UP, |o| {
+        o.applied_log.iter().any(|a| a.header.stamp_ns > fault && a.gate == GateReason::WatchdogSilent.code())
+    }));
+    let last_verdict = o.safety_log.iter().map(|s| s.header.stamp_ns).filter(|&t| t <= fault).max().unwrap();
+    let zero = *o.applied_log.iter().find(|a| a.header.stamp_ns > fault && !is_moving(a)).unwrap();
+    assert_eq!(zero.gate, GateReason::WatchdogSilent.code());
+    let after = zero.header.stamp_ns - last_verdict;
+    // The base's timeout is 60 ms after the last verdict; 5 ms for waking up.
+    assert!(after <= 65 * MS, "base stopped {:.1} ms after the last verdict", after as f64 / 1e6);
+    std::thread::sleep(Duration::from_millis(300));
+    o.poll();
+    assert!(
+        !o.applied_log.iter().any(|a| a.header.stamp_ns > zero.header.stamp_ns && is_moving(a)),
+        "moved without a watchdog"
+    );
+    println!("watchdog signal {sig}: base zero {:.1} ms after the last verdict", after as f64 / 1e6);
+}
+
+#[test]
+fn sigkill_of_the_watchdog_makes_the_base_stop_on_its_own() {
+    let _s = serial();
+    watchdog_fault(libc::SIGKILL);
+}
+
+#[test]
+fn sigstop_of_the_watchdog_makes_the_base_stop_on_its_own() {
+    let _s = serial();
+    watchdog_fault(libc::SIGSTOP);
+}
+
+fn rogue_commands(args: &[&str], want: StopReason) {
+    let stack = Stack::start();
+    let mut o = stack.observer();
+    let _nmpc = stack.nmpc(&[]);
+    assert!(o.until_moving(UP), "{}", stack.logs());
+    let mut rogue_args = vec!["publish", "--topic", "command", "--rate", "20"];
+    rogue_args.extend_from_slice(args);
+    let fault = now_ns();
+    let _rogue = stack.domain.spawn(&safenav_tests::harness::bin("standin"), &rogue_args);
+    assert!(
+        o.until(UP, |o| o.last_safety().is_some_and(|s| mode_of(s).1 == Some(want))),
+        "watchdog did not report {want}\n{}",
+        stack.logs()
+    );
+    let zero = o.applied_log.iter().find(|a| a.header.stamp_ns > fault && !is_moving(a)).unwrap().header.stamp_ns;
+    std::thread::sleep(Duration::from_millis(500));
+    o.poll();
+    assert!(!o.applied_log.iter().any(|a| a.header.stamp_ns > zero && is_moving(a)), "moved while bad commands flowed");
+    for a in &o.applied_log {
+        assert!(a.v_mps.is_finite() && a.v_mps.abs() <= 0.15 && a.omega_radps.abs() <= 0.8, "applied {a:?}");
+    }
+    assert!(stack.watchdog.stderr().contains("STOP (CommandInvalid)"), "{}", stack.logs());
+}
+
+#[test]
+fn nan_commands_are_rejected_and_stop_the_robot() {
+    let _s = serial();
+    rogue_commands(&["--corrupt", "nan"], StopReason::CommandInvalid);
+}
+
+#[test]
+fn out_of_limit_commands_are_rejected_and_stop_the_robot() {
+    let _s = serial();
+    rogue_commands(&["--v", "0.5"], StopReason::CommandInvalid);
+}
+
+#[test]
+fn a_broken_config_is_refused_with_the_key_named() {
+    let d = safenav_tests::harness::TestDomain::new();
+    let cfg = d.dir().join("watchdog.toml");
+    std::fs::write(&cfg, "[command]\ndeadline_ms = 0\n").unwrap();
+    let (status, _, err) =
+        d.run(&safenav_tests::harness::bin("safenav-watchdog"), &["--config", cfg.to_str().unwrap()], UP);
+    assert_eq!(status.code(), Some(78), "{err}");
+    assert!(err.contains("command.deadline_ms"), "{err}");
+    std::fs::write(&cfg, "v_max_mps = \"fast\"\n").unwrap();
+    let (status, _, err) =
+        d.run(&safenav_tests::harness::bin("safenav-base"), &["--config", cfg.to_str().unwrap()], UP);
+    assert_eq!(status.code(), Some(78), "{err}");
+    assert!(err.contains("v_max_mps") && err.contains(":1:"), "{err}");
+}
