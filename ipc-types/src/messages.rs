@@ -441,9 +441,11 @@ code_enum! {
 /// What the base actually sent to the wheels: the one place motion leaves the software.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("safenav.AppliedMotion.v1")]
+#[type_name("safenav.AppliedMotion.v2")]
 pub struct AppliedMotion {
-    /// `trigger_stamp_ns` = the applied command's stamp; `source_stamp_ns` carried from it.
+    /// When a new command is applied for the first time: `trigger_stamp_ns` = its stamp and
+    /// `source_stamp_ns` carried from it (sensor-to-wheel latency). Periodic re-sends and
+    /// stops carry neither.
     pub header: Header,
     pub v_mps: f64,
     pub omega_radps: f64,
@@ -451,6 +453,8 @@ pub struct AppliedMotion {
     pub wheel_right_radps: f64,
     /// `seq` of the command applied (0 if none).
     pub command_seq: u64,
+    /// `stamp_ns` of the command applied (0 if none): how old the motion's command is.
+    pub command_stamp_ns: u64,
     /// A [`GateReason`] code.
     pub gate: u32,
     pub reserved: u32,
@@ -629,7 +633,7 @@ assert_layout! {
     StateEstimate => 40 + 24 + 16 + 16 + 16 + 32 + 200 + 8 + 8 + 200 * MAX_TRACKS,
     ControlCommand => 40 + 32 + 16 + 24 * MAX_PREDICTED,
     SafetyState => 40 + 8 + 8 + 8 + 8 * WATCHED_INPUTS,
-    AppliedMotion => 40 + 32 + 8 + 8,
+    AppliedMotion => 40 + 32 + 8 + 8 + 8,
     Health => 40 + 16 + 8 + 40 + 32 + HEALTH_TEXT_LEN,
     TruthObstacle => 8 + 16 + 16 + 16 + 8 + 8,
     GroundTruth => 40 + 8 + 24 + 16 + 8 + 8 + 8 + 8 + 8 + 72 * MAX_TRUTH_OBSTACLES,

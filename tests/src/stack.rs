@@ -159,7 +159,7 @@ pub fn stop_after(o: &Observer, fault_ns: u64) -> (u64, u64) {
 pub fn stale_motion(o: &Observer, max_age_ns: u64) -> Vec<AppliedMotion> {
     o.applied_log
         .iter()
-        .filter(|a| is_moving(a) && a.header.stamp_ns.saturating_sub(a.header.trigger_stamp_ns) > max_age_ns)
+        .filter(|a| is_moving(a) && a.header.stamp_ns.saturating_sub(a.command_stamp_ns) > max_age_ns)
         .copied()
         .collect()
 }

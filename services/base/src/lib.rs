@@ -104,13 +104,14 @@ pub struct Motion {
     pub v_mps: f64,
     pub omega_radps: f64,
     pub gate: GateReason,
-    /// `seq` of the command applied (0 when zero is forced).
+    /// `seq` and `stamp_ns` of the command applied (0 when zero is forced).
     pub command_seq: u64,
+    pub command_stamp_ns: u64,
 }
 
 impl Motion {
     pub const fn zero(gate: GateReason) -> Self {
-        Self { v_mps: 0.0, omega_radps: 0.0, gate, command_seq: 0 }
+        Self { v_mps: 0.0, omega_radps: 0.0, gate, command_seq: 0, command_stamp_ns: 0 }
     }
 
     pub fn is_zero(&self) -> bool {
@@ -156,7 +157,13 @@ pub fn gate(cfg: &BaseConfig, inputs: &Inputs, now_ns: u64) -> Motion {
     {
         return Motion::zero(GateReason::CommandInvalid);
     }
-    Motion { v_mps: cmd.v_mps, omega_radps: cmd.omega_radps, gate: GateReason::Applied, command_seq: cmd.header.seq }
+    Motion {
+        v_mps: cmd.v_mps,
+        omega_radps: cmd.omega_radps,
+        gate: GateReason::Applied,
+        command_seq: cmd.header.seq,
+        command_stamp_ns: cmd.header.stamp_ns,
+    }
 }
 
 /// Wheel angular speeds (left, right) in rad/s for a unicycle command: differential drive,
@@ -237,7 +244,16 @@ mod tests {
     fn applies_a_valid_fresh_command_under_run() {
         let cfg = BaseConfig::default();
         let m = gate(&cfg, &inputs(Some(cmd(0.1, NOW + 90 * MS)), Some(safety(SafetyMode::Run, NOW - MS))), NOW);
-        assert_eq!(m, Motion { v_mps: 0.1, omega_radps: 0.2, gate: GateReason::Applied, command_seq: 7 });
+        assert_eq!(
+            m,
+            Motion {
+                v_mps: 0.1,
+                omega_radps: 0.2,
+                gate: GateReason::Applied,
+                command_seq: 7,
+                command_stamp_ns: NOW - 10 * MS
+            }
+        );
     }
 
     #[test]

@@ -54,7 +54,9 @@ struct Wheels {
 }
 
 impl Wheels {
-    fn apply(&mut self, m: &Motion, command: Option<&ControlCommand>, stats: &mut Stats) {
+    /// Sends `m` to the backend and publishes it; `first_of` is the command when this is
+    /// its first application (the hop and sensor-to-wheel latency are measured on those).
+    fn apply(&mut self, m: &Motion, first_of: Option<&ControlCommand>, stats: &mut Stats) {
         let (left, right) = wheel_speeds(&self.cfg, m.v_mps, m.omega_radps);
         if let Err(e) = self.backend.apply(left, right) {
             tracing::error!("{e}");
@@ -66,10 +68,11 @@ impl Wheels {
             wheel_left_radps: left,
             wheel_right_radps: right,
             command_seq: m.command_seq,
+            command_stamp_ns: m.command_stamp_ns,
             gate: m.gate.code(),
             ..AppliedMotion::default()
         };
-        if let (GateReason::Applied, Some(c)) = (m.gate, command) {
+        if let (GateReason::Applied, Some(c)) = (m.gate, first_of) {
             out.header.trigger_stamp_ns = c.header.stamp_ns;
             out.header.source_stamp_ns = c.header.source_stamp_ns;
         }
@@ -143,7 +146,8 @@ fn run(rt: &mut Runtime, cfg: &BaseConfig) -> Result<Exit, IpcError> {
             if m.gate != last.gate {
                 log_gate_change(&last, &m, stats);
             }
-            wheels.apply(&m, inputs.command.as_ref(), stats);
+            let first = m.command_seq != last.command_seq || m.gate != last.gate;
+            wheels.apply(&m, inputs.command.as_ref().filter(|_| first), stats);
             last = m;
         }
         CallbackProgression::Continue

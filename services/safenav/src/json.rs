@@ -167,6 +167,7 @@ impl ToJson for AppliedMotion {
             "wheel_left_radps": self.wheel_left_radps,
             "wheel_right_radps": self.wheel_right_radps,
             "command_seq": self.command_seq,
+            "command_stamp_ns": self.command_stamp_ns,
             "gate": code_name(self.gate, GateReason::from_u32),
         })
     }

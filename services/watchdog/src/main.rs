@@ -82,7 +82,7 @@ fn run(rt: &mut Runtime, cfg: WatchdogConfig) -> Result<Exit, IpcError> {
     let tick = ws.attach_interval(tick_period).map_err(attach)?;
 
     let mut wd = Watchdog::new(cfg, now_ns());
-    // (stamp, source stamp) of the last command: the verdict's trigger and source.
+    // (stamp, source stamp) of the command that triggers the next verdict, if one does.
     let mut last_command = (0u64, 0u64);
     publish(&mut safety, &wd, last_command);
     rt.ready();
@@ -194,6 +194,8 @@ fn run(rt: &mut Runtime, cfg: WatchdogConfig) -> Result<Exit, IpcError> {
         });
         if publish_now {
             publish(&mut safety, &wd, last_command);
+            // Only a verdict right after a command is that command's hop.
+            last_command = (0, 0);
         }
         CallbackProgression::Continue
     })
@@ -275,7 +277,7 @@ fn publish(safety: &mut Publisher<SafetyState>, wd: &Watchdog, (stamp, source): 
     let now = now_ns();
     let mut s = wd.safety_state(now);
     s.header.trigger_stamp_ns = stamp;
-    s.header.source_stamp_ns = if source != 0 { source } else { now };
+    s.header.source_stamp_ns = source;
     if let Err(e) = safety.publish(&s) {
         tracing::error!("publishing the safety state: {e}");
     }
