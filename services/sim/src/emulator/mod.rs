@@ -1,0 +1,134 @@
+//! Device emulators: each is a pseudo-terminal whose far end behaves like the device on its
+//! UART, paced at the real baud rate (a pty ignores the baud rate), with fault knobs.
+
+pub mod rplidar;
+
+use serialport::{SerialPort, TTYPort};
+use std::io;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// A fault on the device's link or in the device, active in `[at_s, at_s + for_s)` of the
+/// emulator's own clock.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fault {
+    pub kind: FaultKind,
+    pub at_s: f64,
+    pub for_s: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultKind {
+    /// Flip one bit in about every 50th byte sent.
+    Corrupt,
+    /// Drop about every 50th byte sent.
+    Drop,
+    /// Send nothing (the device hangs); what it would have sent is lost.
+    Stall,
+    /// Close the pty (the USB adapter is pulled) and reopen it afterwards.
+    Unplug,
+    /// The device reports an error in its health (RPLiDAR) or status registers.
+    DeviceError,
+    /// The device reboots at `at_s` (scan stops, state resets).
+    Reboot,
+}
+
+impl std::str::FromStr for Fault {
+    type Err = String;
+    /// `KIND@T` or `KIND@T+D` (seconds), e.g. `unplug@2+1.5`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (kind, when) = s.split_once('@').ok_or_else(|| format!("fault {s:?}: expected KIND@T[+D]"))?;
+        let kind = match kind {
+            "corrupt" => FaultKind::Corrupt,
+            "drop" => FaultKind::Drop,
+            "stall" => FaultKind::Stall,
+            "unplug" => FaultKind::Unplug,
+            "error" => FaultKind::DeviceError,
+            "reboot" => FaultKind::Reboot,
+            k => return Err(format!("fault {s:?}: unknown kind {k:?} (corrupt, drop, stall, unplug, error, reboot)")),
+        };
+        let (at, dur) = when.split_once('+').unwrap_or((when, "0"));
+        let num = |v: &str, what: &str| {
+            v.parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite() && *x >= 0.0)
+                .ok_or_else(|| format!("fault {s:?}: {what} {v:?} is not a number of seconds ≥ 0"))
+        };
+        Ok(Fault { kind, at_s: num(at, "time")?, for_s: num(dur, "duration")? })
+    }
+}
+
+/// Which faults are active at `t`.
+pub fn active(faults: &[Fault], kind: FaultKind, t: f64) -> bool {
+    faults.iter().any(|f| f.kind == kind && t >= f.at_s && t < f.at_s + f.for_s.max(1e-3))
+}
+
+/// A pty whose slave end is reachable at a stable symlink, like a udev name.
+pub struct PtyLink {
+    pub master: TTYPort,
+    /// Held open so the master never sees EIO while no client is attached.
+    _slave: TTYPort,
+    link: PathBuf,
+    slave_path: String,
+}
+
+impl PtyLink {
+    /// Creates a pty in raw mode and points `link` at its slave.
+    pub fn open(link: &Path) -> io::Result<Self> {
+        let (mut master, slave) = TTYPort::pair().map_err(|e| io::Error::other(format!("creating a pty: {e}")))?;
+        master.set_timeout(Duration::from_millis(1)).map_err(|e| io::Error::other(e.to_string()))?;
+        let slave_path = slave.name().ok_or_else(|| io::Error::other("pty without a slave name"))?;
+        let _ = std::fs::remove_file(link);
+        std::os::unix::fs::symlink(&slave_path, link)?;
+        Ok(Self { master, _slave: slave, link: link.to_owned(), slave_path })
+    }
+
+    pub fn slave_path(&self) -> &str {
+        &self.slave_path
+    }
+
+    /// Reads what the client sent, without blocking for more than a millisecond.
+    pub fn read_available(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        use std::io::Read;
+        match self.master.read(buf) {
+            Ok(n) => Ok(n),
+            Err(e) if e.kind() == io::ErrorKind::TimedOut || e.kind() == io::ErrorKind::WouldBlock => Ok(0),
+            Err(e) => Err(e),
+        }
+    }
+
+    pub fn write_all(&mut self, bytes: &[u8]) -> io::Result<()> {
+        use std::io::Write;
+        self.master.write_all(bytes)
+    }
+}
+
+impl Drop for PtyLink {
+    fn drop(&mut self) {
+        // The link disappears with the device, as a udev name does.
+        if std::fs::read_link(&self.link).is_ok_and(|t| t.to_string_lossy() == self.slave_path) {
+            let _ = std::fs::remove_file(&self.link);
+        }
+    }
+}
+
+/// Bytes the link may carry in `dt_s` seconds at `baud` (8N1: 10 bits a byte).
+pub fn byte_budget(baud: u32, dt_s: f64) -> f64 {
+    baud as f64 / 10.0 * dt_s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn faults_parse_and_name_what_is_wrong() {
+        assert_eq!("unplug@2+1.5".parse(), Ok(Fault { kind: FaultKind::Unplug, at_s: 2.0, for_s: 1.5 }));
+        assert_eq!("reboot@3".parse(), Ok(Fault { kind: FaultKind::Reboot, at_s: 3.0, for_s: 0.0 }));
+        assert!("melt@1".parse::<Fault>().unwrap_err().contains("unknown kind"));
+        assert!("stall@x".parse::<Fault>().unwrap_err().contains("not a number"));
+        assert!("stall".parse::<Fault>().unwrap_err().contains("KIND@T"));
+        let f = [Fault { kind: FaultKind::Stall, at_s: 1.0, for_s: 0.5 }];
+        assert!(active(&f, FaultKind::Stall, 1.2) && !active(&f, FaultKind::Stall, 1.6) && !active(&f, FaultKind::Drop, 1.2));
+    }
+}
