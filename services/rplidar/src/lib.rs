@@ -5,3 +5,4 @@
 //! with the paper's sector filter. `main.rs`: the serial I/O and the service.
 
 pub mod protocol;
+pub mod scan;

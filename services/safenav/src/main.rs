@@ -7,6 +7,7 @@
 //! Exit codes: 0 success, 1 nothing received / runtime failure, 2 usage, 69 IPC
 //! unavailable.
 
+mod emulate;
 mod json;
 mod latency;
 mod tap;
@@ -64,6 +65,22 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Run one device emulator on a pseudo-terminal and make LINK a symlink to it, serving
+    /// the default world (robot standing in a 6 m room, a box, a person pacing front-left).
+    Emulate {
+        #[arg(value_enum)]
+        device: emulate::Device,
+        /// Path of the symlink to the emulated device's pty.
+        #[arg(long)]
+        link: std::path::PathBuf,
+        /// A fault KIND@T[+D] (seconds from start), repeatable: corrupt, drop, stall,
+        /// unplug, error (device error state), reboot.
+        #[arg(long = "fault")]
+        faults: Vec<safenav_sim::emulator::Fault>,
+        /// Seed of the sensor noise.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
 }
 
 fn main() -> ExitCode {
@@ -87,6 +104,7 @@ fn run(cli: Cli) -> Result<i32, Box<dyn std::error::Error>> {
         Command::Topics { window, json } => topics(&ipc, &shutdown, window, json),
         Command::Echo { topic, count, timeout, json } => echo(&ipc, &shutdown, &topic, count, timeout, json),
         Command::Latency { duration, json } => latency::run(&ipc, &shutdown, duration, json),
+        Command::Emulate { device, link, faults, seed } => emulate::run(device, &link, &faults, seed, &shutdown),
     }
 }
 

@@ -40,10 +40,8 @@ impl LidarModel {
     /// or `None` for no return.
     pub fn measure(&self, snap: &Snapshot, device_deg: f64, rng: &mut impl Rng) -> Option<f64> {
         let (s, c) = snap.robot.yaw.sin_cos();
-        let origin = [
-            snap.robot.x + c * self.mount.x - s * self.mount.y,
-            snap.robot.y + s * self.mount.x + c * self.mount.y,
-        ];
+        let origin =
+            [snap.robot.x + c * self.mount.x - s * self.mount.y, snap.robot.y + s * self.mount.x + c * self.mount.y];
         let angle = snap.robot.yaw + self.mount.yaw - device_deg.to_radians();
         let r = World::raycast(&snap.placed, &snap.walls, origin, angle)?;
         let noisy = r + Normal::new(0.0, self.sigma_m).map(|n| n.sample(rng)).unwrap_or(0.0);

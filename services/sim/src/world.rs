@@ -19,9 +19,14 @@ fn norm(a: V2) -> f64 {
 /// An obstacle's outline.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Shape {
-    Circle { radius: f64 },
+    Circle {
+        radius: f64,
+    },
     /// A rectangle with half-extents along its own axes, rotated by `yaw`.
-    Box { half: V2, yaw: f64 },
+    Box {
+        half: V2,
+        yaw: f64,
+    },
 }
 
 /// A person: a circle walking along waypoints, present between `appear_s` and `leave_s`.
@@ -45,8 +50,7 @@ impl Walker {
         if self.waypoints.len() == 1 || self.speed_mps <= 0.0 {
             return Some((self.waypoints[0], [0.0, 0.0]));
         }
-        let legs: Vec<(V2, V2, f64)> =
-            self.waypoints.windows(2).map(|w| (w[0], w[1], norm(sub(w[1], w[0])))).collect();
+        let legs: Vec<(V2, V2, f64)> = self.waypoints.windows(2).map(|w| (w[0], w[1], norm(sub(w[1], w[0])))).collect();
         let total: f64 = legs.iter().map(|l| l.2).sum();
         let mut s = (t - self.appear_s) * self.speed_mps;
         let mut backwards = false;
@@ -63,7 +67,10 @@ impl Walker {
             if s <= len && len > 0.0 {
                 let u = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
                 let sign = if backwards { -1.0 } else { 1.0 };
-                return Some(([a[0] + u[0] * s, a[1] + u[1] * s], [sign * u[0] * self.speed_mps, sign * u[1] * self.speed_mps]));
+                return Some((
+                    [a[0] + u[0] * s, a[1] + u[1] * s],
+                    [sign * u[0] * self.speed_mps, sign * u[1] * self.speed_mps],
+                ));
             }
             s -= len;
         }
@@ -120,10 +127,22 @@ impl Placed {
                 let ax = [c, s];
                 let ay = [-s, c];
                 let corners = [
-                    [self.center[0] + ax[0] * half[0] + ay[0] * half[1], self.center[1] + ax[1] * half[0] + ay[1] * half[1]],
-                    [self.center[0] - ax[0] * half[0] + ay[0] * half[1], self.center[1] - ax[1] * half[0] + ay[1] * half[1]],
-                    [self.center[0] - ax[0] * half[0] - ay[0] * half[1], self.center[1] - ax[1] * half[0] - ay[1] * half[1]],
-                    [self.center[0] + ax[0] * half[0] - ay[0] * half[1], self.center[1] + ax[1] * half[0] - ay[1] * half[1]],
+                    [
+                        self.center[0] + ax[0] * half[0] + ay[0] * half[1],
+                        self.center[1] + ax[1] * half[0] + ay[1] * half[1],
+                    ],
+                    [
+                        self.center[0] - ax[0] * half[0] + ay[0] * half[1],
+                        self.center[1] - ax[1] * half[0] + ay[1] * half[1],
+                    ],
+                    [
+                        self.center[0] - ax[0] * half[0] - ay[0] * half[1],
+                        self.center[1] - ax[1] * half[0] - ay[1] * half[1],
+                    ],
+                    [
+                        self.center[0] + ax[0] * half[0] - ay[0] * half[1],
+                        self.center[1] + ax[1] * half[0] - ay[1] * half[1],
+                    ],
                 ];
                 (0..4).filter_map(|i| ray_segment(origin, dir, corners[i], corners[(i + 1) % 4])).reduce(f64::min)
             }
@@ -175,7 +194,9 @@ impl World {
             .iter()
             .filter_map(|o| match &o.motion {
                 Motion::Static => Some(Placed { id: o.id, shape: o.shape, center: o.center, velocity: [0.0, 0.0] }),
-                Motion::Walking(w) => w.state(t).map(|(p, v)| Placed { id: o.id, shape: o.shape, center: p, velocity: v }),
+                Motion::Walking(w) => {
+                    w.state(t).map(|(p, v)| Placed { id: o.id, shape: o.shape, center: p, velocity: v })
+                }
             })
             .collect()
     }
@@ -191,11 +212,7 @@ impl World {
     /// Nearest obstacle surface from `p` (walls excluded: they are the arena, not
     /// obstacles): (distance, index into `placed`).
     pub fn nearest(placed: &[Placed], p: V2) -> Option<(f64, usize)> {
-        placed
-            .iter()
-            .enumerate()
-            .map(|(i, o)| (o.surface_distance(p), i))
-            .min_by(|a, b| a.0.total_cmp(&b.0))
+        placed.iter().enumerate().map(|(i, o)| (o.surface_distance(p), i)).min_by(|a, b| a.0.total_cmp(&b.0))
     }
 }
 
@@ -208,7 +225,12 @@ mod tests {
         let c = Placed { id: 1, shape: Shape::Circle { radius: 0.5 }, center: [2.0, 0.0], velocity: [0.0, 0.0] };
         assert!((c.raycast([0.0, 0.0], [1.0, 0.0]).unwrap() - 1.5).abs() < 1e-12);
         assert!(c.raycast([0.0, 0.0], [-1.0, 0.0]).is_none());
-        let b = Placed { id: 2, shape: Shape::Box { half: [0.25, 0.25], yaw: 0.0 }, center: [0.0, 3.0], velocity: [0.0, 0.0] };
+        let b = Placed {
+            id: 2,
+            shape: Shape::Box { half: [0.25, 0.25], yaw: 0.0 },
+            center: [0.0, 3.0],
+            velocity: [0.0, 0.0],
+        };
         assert!((b.raycast([0.0, 0.0], [0.0, 1.0]).unwrap() - 2.75).abs() < 1e-12);
         assert!((b.surface_distance([0.0, 0.0]) - 2.75).abs() < 1e-12);
         assert!((b.surface_distance([1.25, 3.0]) - 1.0).abs() < 1e-12);
@@ -221,7 +243,14 @@ mod tests {
 
     #[test]
     fn walkers_follow_their_path_and_appear_on_time() {
-        let w = Walker { radius: 0.2, waypoints: vec![[0.0, 0.0], [2.0, 0.0]], speed_mps: 0.5, appear_s: 1.0, leave_s: 20.0, patrol: true };
+        let w = Walker {
+            radius: 0.2,
+            waypoints: vec![[0.0, 0.0], [2.0, 0.0]],
+            speed_mps: 0.5,
+            appear_s: 1.0,
+            leave_s: 20.0,
+            patrol: true,
+        };
         assert!(w.state(0.5).is_none());
         let (p, v) = w.state(2.0).unwrap();
         assert!((p[0] - 0.5).abs() < 1e-12 && (v[0] - 0.5).abs() < 1e-12);

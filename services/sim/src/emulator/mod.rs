@@ -19,9 +19,9 @@ pub struct Fault {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FaultKind {
-    /// Flip one bit in about every 50th byte sent.
+    /// Flip one bit in one byte of 50 sent, at random.
     Corrupt,
-    /// Drop about every 50th byte sent.
+    /// Drop one byte of 50 sent, at random.
     Drop,
     /// Send nothing (the device hangs); what it would have sent is lost.
     Stall,
@@ -129,6 +129,10 @@ mod tests {
         assert!("stall@x".parse::<Fault>().unwrap_err().contains("not a number"));
         assert!("stall".parse::<Fault>().unwrap_err().contains("KIND@T"));
         let f = [Fault { kind: FaultKind::Stall, at_s: 1.0, for_s: 0.5 }];
-        assert!(active(&f, FaultKind::Stall, 1.2) && !active(&f, FaultKind::Stall, 1.6) && !active(&f, FaultKind::Drop, 1.2));
+        assert!(
+            active(&f, FaultKind::Stall, 1.2)
+                && !active(&f, FaultKind::Stall, 1.6)
+                && !active(&f, FaultKind::Drop, 1.2)
+        );
     }
 }

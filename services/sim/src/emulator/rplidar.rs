@@ -4,10 +4,10 @@
 //! at 115200 baud.
 
 use super::{Fault, FaultKind, PtyLink, active, byte_budget};
+use rand::{Rng, SeedableRng};
 use safenav_rplidar::protocol::{self as p, Capsule, Descriptor, Health, HealthStatus, Info, Node, SampleRate, cmd};
 use std::collections::VecDeque;
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 #[derive(Debug, Clone)]
@@ -26,7 +26,13 @@ impl Default for RplidarConfig {
     fn default() -> Self {
         Self {
             // An A1M8: model 0x18, firmware 1.29.
-            info: Info { model: 0x18, firmware_minor: 29, firmware_major: 1, hardware: 7, serial: *b"SAFENAV-EMULATED" },
+            info: Info {
+                model: 0x18,
+                firmware_minor: 29,
+                firmware_major: 1,
+                hardware: 7,
+                serial: *b"SAFENAV-EMULATED",
+            },
             // 2 kHz standard (5.5 Hz → 364 samples, ~1°), 4 kHz express (10 Hz → 400, 0.9°).
             sample_rate: SampleRate { standard_us: 500, express_us: 250 },
             scan_hz: 5.5,
@@ -139,12 +145,11 @@ impl Device {
                 let flag: u32 = if self.cfg.info.series() >= 2 { 1 } else { 0 };
                 self.respond(p::ACC_BOARD_DESCRIPTOR, &flag.to_le_bytes());
             }
-            cmd::SET_MOTOR_PWM => {
+            cmd::SET_MOTOR_PWM
                 // An A1 receives this from generic hosts too: parsed, honoured by A2 only.
-                if req.payload.len() == 2 {
+                if req.payload.len() == 2 => {
                     self.motor_pwm = u16::from_le_bytes([req.payload[0], req.payload[1]]);
                 }
-            }
             _ => {} // unknown or unsupported (GET_LIDAR_CONF on firmware < 1.24): ignored
         }
     }
@@ -231,7 +236,7 @@ impl Device {
     }
 }
 
-/// Runs the emulator on a pty reachable at `link` until `stop` is set. `clock()` is the
+/// Runs the emulator on a pty reachable at `link` until `stop()` says so. `clock()` is the
 /// emulator's time (s); `measure(t, device_deg)` the range model.
 pub fn run(
     link: &Path,
@@ -239,7 +244,7 @@ pub fn run(
     faults: &[Fault],
     clock: &dyn Fn() -> f64,
     measure: &mut dyn FnMut(f64, f64) -> Option<f64>,
-    stop: &AtomicBool,
+    stop: &dyn Fn() -> bool,
 ) -> std::io::Result<()> {
     let baud = cfg.baud;
     let mut device = Device::new(cfg);
@@ -248,9 +253,11 @@ pub fn run(
     let mut budget = 0.0f64;
     let mut last = clock();
     let mut rebooted: Vec<bool> = faults.iter().map(|_| false).collect();
-    let mut byte_counter = 0u64;
+    // Faults hit random bytes: a fixed period could always land on the same byte of a
+    // 5-byte node and never on its check bits.
+    let mut rng = rand::rngs::StdRng::seed_from_u64(0x05af_e4a7);
     let mut buf = [0u8; 512];
-    while !stop.load(Ordering::Relaxed) {
+    while !stop() {
         let now = clock();
         let dt = (now - last).max(0.0);
         last = now;
@@ -293,22 +300,18 @@ pub fn run(
             }
             if active(faults, FaultKind::Corrupt, now) {
                 for b in bytes.iter_mut() {
-                    byte_counter += 1;
-                    if byte_counter % 50 == 0 {
-                        *b ^= 1 << (byte_counter % 8);
+                    if rng.random_ratio(1, 50) {
+                        *b ^= 1 << rng.random_range(0..8);
                     }
                 }
             }
             if active(faults, FaultKind::Drop, now) {
-                bytes.retain(|_| {
-                    byte_counter += 1;
-                    byte_counter % 50 != 0
-                });
+                bytes.retain(|_| !rng.random_ratio(1, 50));
             }
-            if !bytes.is_empty() {
-                if let Err(e) = link_up.write_all(&bytes) {
-                    tracing::debug!("rplidar emulator write: {e}");
-                }
+            if !bytes.is_empty()
+                && let Err(e) = link_up.write_all(&bytes)
+            {
+                tracing::debug!("rplidar emulator write: {e}");
             }
         }
         std::thread::sleep(Duration::from_millis(2));
