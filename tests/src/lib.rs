@@ -2,5 +2,6 @@
 //! processes that never outlive a test, and synthetic messages.
 
 pub mod harness;
+pub mod rig;
 pub mod stack;
 pub mod synth;

@@ -3,52 +3,22 @@
 //! recovery from an unplugged cable, a corrupted stream and a device error state.
 
 use ipc_types::LidarScan;
-use safenav_runtime::ipc::{Domain, Ipc};
 use safenav_runtime::summary::Summary;
 use safenav_sim::world::World;
-use safenav_tests::harness::{Child, TestDomain, bin};
-use std::time::{Duration, Instant};
-
-struct Rig {
-    d: TestDomain,
-    emulator: Child,
-    driver: Child,
-}
+use safenav_tests::harness::{TestDomain, bin};
+use safenav_tests::rig::Rig;
+use std::time::Duration;
 
 fn rig(emulator_args: &[&str], driver_config: Option<&str>) -> Rig {
-    let d = TestDomain::new();
-    let link = d.dir().join("rplidar");
-    let link_s = link.to_str().unwrap().to_owned();
-    let mut args = vec!["emulate", "rplidar", "--link", &link_s];
-    args.extend_from_slice(emulator_args);
-    let emulator = d.spawn(&bin("safenav"), &args);
-    assert!(safenav_tests::harness::wait_until(Duration::from_secs(10), || link.exists()), "no pty link");
-    let mut dargs = vec!["--device".to_string(), link_s.clone()];
-    if let Some(cfg) = driver_config {
-        let path = d.dir().join("rplidar.toml");
-        std::fs::write(&path, cfg).unwrap();
-        dargs.extend(["--config".to_string(), path.to_str().unwrap().to_owned()]);
-    }
-    let dargs: Vec<&str> = dargs.iter().map(String::as_str).collect();
-    let driver = d.spawn(&bin("safenav-rplidar"), &dargs);
-    Rig { d, emulator, driver }
+    Rig::start("rplidar", "safenav-rplidar", emulator_args, driver_config)
 }
 
-/// Collects scans for `secs` seconds (receive time, scan).
-fn collect(ipc_domain: &str, secs: f64) -> Vec<(Instant, Box<LidarScan>)> {
-    let ipc = Ipc::open("test-lidar", &Domain::new(ipc_domain).unwrap()).unwrap();
-    let sub = ipc.subscriber::<LidarScan>().unwrap();
-    let start = Instant::now();
-    let mut out = Vec::new();
-    while start.elapsed().as_secs_f64() < secs {
-        let _ = sub.receive_each(|s| out.push((Instant::now(), Box::new(*s))));
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    out
+fn collect(r: &Rig, secs: f64) -> Vec<(std::time::Instant, Box<LidarScan>)> {
+    r.collect::<LidarScan>(secs)
 }
 
 fn logs(r: &Rig) -> String {
-    format!("--- driver\n{}\n--- emulator\n{}", r.driver.stderr(), r.emulator.stderr())
+    r.logs()
 }
 
 /// Ranges the default world gives along `bearing` from the origin, ignoring the walker.
@@ -60,7 +30,7 @@ fn static_truth(world: &World, bearing: f64) -> Option<f64> {
 #[test]
 fn standard_scan_rate_blind_sector_and_ranges() {
     let r = rig(&[], None);
-    let scans = collect(r.d.name(), 4.0);
+    let scans = collect(&r, 4.0);
     assert!(scans.len() >= 15, "{} scans in 4 s\n{}", scans.len(), logs(&r));
     let scans = &scans[2..]; // after start-up
     let stamps: Vec<f64> = scans.iter().map(|(_, s)| s.header.source_stamp_ns as f64 / 1e9).collect();
@@ -95,7 +65,7 @@ fn standard_scan_rate_blind_sector_and_ranges() {
 #[test]
 fn express_scan_at_ten_hertz() {
     let r = rig(&[], Some("scan_mode = \"express\"\n"));
-    let scans = collect(r.d.name(), 3.0);
+    let scans = collect(&r, 3.0);
     assert!(scans.len() >= 20, "{} scans in 3 s\n{}", scans.len(), logs(&r));
     let scans = &scans[2..];
     let t: Vec<f64> = scans.iter().map(|(_, s)| s.header.source_stamp_ns as f64 / 1e9).collect();
@@ -112,7 +82,7 @@ fn express_scan_at_ten_hertz() {
 #[test]
 fn unplug_and_replug_recovers() {
     let r = rig(&["--fault", "unplug@2+1"], None);
-    let scans = collect(r.d.name(), 6.0);
+    let scans = collect(&r, 6.0);
     let t: Vec<f64> = scans.iter().map(|(at, _)| at.elapsed().as_secs_f64()).collect();
     let gap = t.windows(2).map(|w| w[0] - w[1]).fold(0.0, f64::max);
     assert!(gap >= 0.8, "no outage seen (largest gap {gap:.2} s)\n{}", logs(&r));
@@ -124,7 +94,7 @@ fn unplug_and_replug_recovers() {
 #[test]
 fn corrupted_stream_keeps_scanning_and_counts_resyncs() {
     let r = rig(&["--fault", "corrupt@1+3"], None);
-    let scans = collect(r.d.name(), 4.5);
+    let scans = collect(&r, 4.5);
     // During the corruption (1 s to 4 s) revolutions still come, each missing only a few
     // damaged samples.
     let during: Vec<_> = scans.iter().filter(|(at, _)| (0.5..3.5).contains(&at.elapsed().as_secs_f64())).collect();
@@ -150,7 +120,7 @@ fn corrupted_stream_keeps_scanning_and_counts_resyncs() {
 #[test]
 fn a_device_error_is_reported_and_scanning_resumes() {
     let r = rig(&["--fault", "error@1.5+2"], None);
-    let scans = collect(r.d.name(), 6.0);
+    let scans = collect(&r, 6.0);
     assert!(r.driver.stderr().contains("device health is Error"), "{}", logs(&r));
     let late = scans.iter().filter(|(at, _)| at.elapsed().as_secs_f64() < 1.0).count();
     assert!(late >= 3, "no scans after the error cleared\n{}", logs(&r));

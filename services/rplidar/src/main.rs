@@ -109,26 +109,12 @@ impl Driver {
                     if matches!(e, LinkError::DeviceError { .. }) {
                         self.rt.stats.counters[3] += 1;
                     }
-                    // Every failure is in the health message; the log gets the first ones and
-                    // then one in twenty, so an unplugged device does not flood the journal.
-                    if failures <= 3 || failures.is_multiple_of(20) {
-                        tracing::error!(device = %self.device.display(), failures, "{e}; reconnecting");
-                    }
-                    self.rt.stats.error(e.to_string());
-                    self.rt.set_state(HealthState::Error);
+                    self.rt.link_failed(&self.device, failures, &e);
                     self.rt.stats.counters[2] += 1;
-                    self.pause(Duration::from_millis(self.cfg.reconnect_period_ms));
+                    self.rt.sleep(Duration::from_millis(self.cfg.reconnect_period_ms));
                 }
                 Ok(()) => failures = 0,
             }
-        }
-    }
-
-    fn pause(&mut self, d: Duration) {
-        let until = Instant::now() + d;
-        while Instant::now() < until && self.rt.shutdown_requested().is_none() {
-            self.rt.periodic();
-            std::thread::sleep(Duration::from_millis(20));
         }
     }
 

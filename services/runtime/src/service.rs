@@ -326,6 +326,31 @@ impl Runtime {
         }
     }
 
+    /// Sleeps for `d` (or until a shutdown request) while keeping health and the systemd
+    /// watchdog going: for device drivers between reconnect attempts and init steps.
+    pub fn sleep(&mut self, d: Duration) {
+        let until = Instant::now() + d;
+        while self.shutdown.requested().is_none() {
+            let left = until.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            self.periodic();
+            std::thread::sleep(left.min(Duration::from_millis(5)));
+        }
+    }
+
+    /// A device link failed for the `n`-th time in a row: into the health message always,
+    /// into the log for the first three and then one in twenty, so an unplugged device does
+    /// not flood the journal.
+    pub fn link_failed(&mut self, device: &std::path::Path, n: u32, error: &dyn std::fmt::Display) {
+        if n <= 3 || n.is_multiple_of(20) {
+            tracing::error!(device = %device.display(), failures = n, "{error}; reconnecting");
+        }
+        self.stats.error(error.to_string());
+        self.set_state(HealthState::Error);
+    }
+
     /// Final health (`Stopping`), `STOPPING=1`, and the exit code for `main`.
     pub fn finish(mut self, exit: Result<Exit, IpcError>) -> i32 {
         systemd::stopping();

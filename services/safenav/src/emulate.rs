@@ -1,17 +1,20 @@
 //! `safenav emulate DEVICE --link PATH`: one device emulator on its own, serving the default
-//! world, so any client (ours or the vendor's tools) can be pointed at PATH.
+//! world (robot standing at the origin), so any client (ours or the vendor's tools) can be
+//! pointed at PATH.
 
 use rand::SeedableRng;
 use safenav_runtime::exit;
 use safenav_runtime::shutdown::Shutdown;
-use safenav_sim::emulator::{Fault, rplidar};
-use safenav_sim::sensors::{LidarModel, Snapshot};
+use safenav_sim::emulator::{Fault, bno055, rplidar};
+use safenav_sim::sensors::{ImuModel, LidarModel, Snapshot};
+use safenav_sim::world::World;
 use std::path::Path;
 use std::time::Instant;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Device {
     Rplidar,
+    Bno055,
 }
 
 pub fn run(
@@ -24,27 +27,44 @@ pub fn run(
     let world = safenav_sim::default_world();
     let start = Instant::now();
     let clock = move || start.elapsed().as_secs_f64();
+    let stop = || shutdown.requested().is_some();
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-    let model = LidarModel::default();
-    let result = match device {
+    eprintln!("{device:?} emulator on {} (Ctrl-C to stop)", link.display());
+    match device {
         Device::Rplidar => {
-            let mut cached: Option<(f64, Snapshot)> = None;
-            let mut measure = |t: f64, deg: f64| {
-                // The world moves slowly against the sample rate: re-place it every 10 ms.
-                if cached.as_ref().is_none_or(|(at, _)| t - at > 0.01) {
-                    let snap =
-                        Snapshot { t, placed: world.placed(t), walls: world.walls.clone(), ..Snapshot::default() };
-                    cached = Some((t, snap));
-                }
-                let snap = &cached.as_ref().expect("just set").1;
-                model.measure(snap, deg, &mut rng)
-            };
-            eprintln!("rplidar emulator on {} (Ctrl-C to stop)", link.display());
-            rplidar::run(link, rplidar::RplidarConfig::default(), faults, &clock, &mut measure, &|| {
-                shutdown.requested().is_some()
-            })
+            let model = LidarModel::default();
+            let mut snapshots = Snapshots::new(&world);
+            let mut measure = |t: f64, deg: f64| model.measure(snapshots.at(t), deg, &mut rng);
+            rplidar::run(link, rplidar::RplidarConfig::default(), faults, &clock, &mut measure, &stop)?;
         }
-    };
-    result?;
+        Device::Bno055 => {
+            let mut model = ImuModel::default();
+            let mut snapshots = Snapshots::new(&world);
+            let mut reading = |t: f64, dt: f64| model.measure(snapshots.at(t), dt, &mut rng);
+            bno055::run(link, bno055::Bno055Config::default(), faults, &clock, &mut reading, &stop)?;
+        }
+    }
     Ok(exit::OK)
+}
+
+/// The world re-placed at most every 10 ms: it moves slowly against sensor sample rates.
+struct Snapshots<'w> {
+    world: &'w World,
+    current: Snapshot,
+    valid: bool,
+}
+
+impl<'w> Snapshots<'w> {
+    fn new(world: &'w World) -> Self {
+        Self { world, current: Snapshot::default(), valid: false }
+    }
+
+    fn at(&mut self, t: f64) -> &Snapshot {
+        if !self.valid || t - self.current.t > 0.01 {
+            self.current =
+                Snapshot { t, placed: self.world.placed(t), walls: self.world.walls.clone(), ..Snapshot::default() };
+            self.valid = true;
+        }
+        &self.current
+    }
 }

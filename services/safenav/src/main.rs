@@ -67,6 +67,7 @@ enum Command {
     },
     /// Run one device emulator on a pseudo-terminal and make LINK a symlink to it, serving
     /// the default world (robot standing in a 6 m room, a box, a person pacing front-left).
+    /// Devices: rplidar (A1), bno055 (UART mode).
     Emulate {
         #[arg(value_enum)]
         device: emulate::Device,

@@ -12,8 +12,9 @@ pub struct Snapshot {
     pub t: f64,
     /// Robot pose in the world.
     pub robot: Pose2D,
-    /// Forward speed and yaw rate of the robot.
+    /// Forward speed, its rate of change, and the yaw rate of the robot.
     pub v_mps: f64,
+    pub accel_mps2: f64,
     pub omega_radps: f64,
     pub placed: Vec<Placed>,
     pub walls: Vec<(V2, V2)>,
@@ -46,5 +47,137 @@ impl LidarModel {
         let r = World::raycast(&snap.placed, &snap.walls, origin, angle)?;
         let noisy = r + Normal::new(0.0, self.sigma_m).map(|n| n.sample(rng)).unwrap_or(0.0);
         (self.range_min_m..=self.range_max_m).contains(&noisy).then_some(noisy)
+    }
+}
+
+/// Standard gravity (m/s²).
+pub const G: f64 = 9.80665;
+
+/// A BNO055-like IMU on a flat floor: accelerometer (gravity included), gyroscope,
+/// magnetometer and the NDOF fusion's orientation, with the paper's noise (σa = 0.0019 g,
+/// σω = 0.14 °/s, σmag = 6 µT) and optional gyro bias and random-walk drift.
+#[derive(Debug, Clone)]
+pub struct ImuModel {
+    pub sigma_accel_mps2: f64,
+    pub sigma_gyro_radps: f64,
+    pub sigma_mag_tesla: f64,
+    /// Constant gyro bias (rad/s), e.g. an uncalibrated sensor.
+    pub gyro_bias_radps: [f64; 3],
+    /// Gyro bias random walk (rad/s per √s); 0 = none.
+    pub gyro_walk: f64,
+    /// Earth's field in the world frame (T): north along world +x, pointing down.
+    pub earth_field_tesla: [f64; 3],
+    walk: [f64; 3],
+}
+
+impl Default for ImuModel {
+    fn default() -> Self {
+        Self {
+            sigma_accel_mps2: 0.0019 * G,
+            sigma_gyro_radps: 0.14f64.to_radians(),
+            sigma_mag_tesla: 6e-6,
+            gyro_bias_radps: [0.0; 3],
+            gyro_walk: 0.0,
+            earth_field_tesla: [20e-6, 0.0, -40e-6],
+            walk: [0.0; 3],
+        }
+    }
+}
+
+/// One IMU reading in SI units, `base` frame (x forward, y left, z up).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ImuReading {
+    pub accel_mps2: [f64; 3],
+    pub linear_accel_mps2: [f64; 3],
+    pub gravity_mps2: [f64; 3],
+    pub gyro_radps: [f64; 3],
+    pub mag_tesla: [f64; 3],
+    /// world ← base, (w, x, y, z).
+    pub quaternion: [f64; 4],
+    /// Compass heading (clockwise from north), roll, pitch (rad), as the BNO055 reports.
+    pub euler_rad: [f64; 3],
+    pub temperature_c: f64,
+}
+
+fn gauss(rng: &mut impl Rng, sigma: f64) -> f64 {
+    Normal::new(0.0, sigma.max(0.0)).map(|n| n.sample(rng)).unwrap_or(0.0)
+}
+
+impl ImuModel {
+    /// A reading at `snap`, `dt_s` after the previous one (for the bias random walk).
+    pub fn measure(&mut self, snap: &Snapshot, dt_s: f64, rng: &mut impl Rng) -> ImuReading {
+        if self.gyro_walk > 0.0 {
+            for w in &mut self.walk {
+                *w += gauss(rng, self.gyro_walk * dt_s.max(0.0).sqrt());
+            }
+        }
+        // Specific force on a flat floor: forward acceleration, centripetal v·ω to the
+        // left, and the floor's push against gravity.
+        let lin = [snap.accel_mps2, snap.v_mps * snap.omega_radps, 0.0];
+        let mut accel = [lin[0], lin[1], G];
+        for a in &mut accel {
+            *a += gauss(rng, self.sigma_accel_mps2);
+        }
+        let mut gyro = [0.0, 0.0, snap.omega_radps];
+        for k in 0..3 {
+            gyro[k] += self.gyro_bias_radps[k] + self.walk[k] + gauss(rng, self.sigma_gyro_radps);
+        }
+        let (s, c) = snap.robot.yaw.sin_cos();
+        let b = self.earth_field_tesla;
+        let mut mag = [c * b[0] + s * b[1], -s * b[0] + c * b[1], b[2]];
+        for m in &mut mag {
+            *m += gauss(rng, self.sigma_mag_tesla);
+        }
+        let half = snap.robot.yaw / 2.0;
+        ImuReading {
+            accel_mps2: accel,
+            linear_accel_mps2: [accel[0], accel[1], accel[2] - G],
+            gravity_mps2: [0.0, 0.0, G],
+            gyro_radps: gyro,
+            mag_tesla: mag,
+            quaternion: [half.cos(), 0.0, 0.0, half.sin()],
+            euler_rad: [(-snap.robot.yaw).rem_euclid(std::f64::consts::TAU), 0.0, 0.0],
+            temperature_c: 25.0,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn a_robot_at_rest_feels_gravity_and_earths_field() {
+        let mut m = ImuModel::default();
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        let snap =
+            Snapshot { robot: Pose2D { yaw: std::f64::consts::FRAC_PI_2, ..Default::default() }, ..Default::default() };
+        let n = 2000;
+        let mut sum = [0.0; 3];
+        let mut sq = 0.0;
+        for _ in 0..n {
+            let r = m.measure(&snap, 0.01, &mut rng);
+            for k in 0..3 {
+                sum[k] += r.accel_mps2[k];
+            }
+            sq += (r.gyro_radps[2]).powi(2);
+            // Facing +y (yaw 90°), north (world +x) is on the robot's right: -y in base.
+            assert!(r.mag_tesla[1] < 0.0);
+        }
+        assert!((sum[2] / n as f64 - G).abs() < 0.002);
+        let sd = (sq / n as f64).sqrt();
+        assert!((sd - 0.14f64.to_radians()).abs() < 0.0003, "gyro noise sd {sd}");
+    }
+
+    #[test]
+    fn turning_shows_as_yaw_rate_and_centripetal_force() {
+        let mut m =
+            ImuModel { sigma_accel_mps2: 0.0, sigma_gyro_radps: 0.0, sigma_mag_tesla: 0.0, ..Default::default() };
+        let mut rng = rand::rngs::StdRng::seed_from_u64(1);
+        let snap = Snapshot { v_mps: 0.15, omega_radps: 0.5, ..Default::default() };
+        let r = m.measure(&snap, 0.01, &mut rng);
+        assert_eq!(r.gyro_radps[2], 0.5);
+        assert!((r.accel_mps2[1] - 0.075).abs() < 1e-12);
     }
 }

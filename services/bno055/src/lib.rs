@@ -1,0 +1,64 @@
+//! # safenav BNO055 driver
+//!
+//! [`protocol`]: the UART register protocol, both directions (pure, shared with the
+//! emulator). [`Bno055Config`]: the driver's settings. `main.rs`: initialisation, the 100 Hz
+//! burst reads, retries and reconnects.
+
+pub mod protocol;
+
+use safenav_runtime::config::{Config, Invalid, positive};
+use serde::Deserialize;
+
+/// `config/bno055.toml`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Bno055Config {
+    pub baud: u32,
+    pub rate_hz: f64,
+    /// How long to wait for an answer to one frame (ms).
+    pub response_timeout_ms: u64,
+    /// Resends of one frame after a transient status or a timeout.
+    pub retries: u32,
+    /// Consecutive failed cycles before reinitialising the device.
+    pub max_failed_cycles: u32,
+    pub reconnect_period_ms: u64,
+}
+
+impl Default for Bno055Config {
+    fn default() -> Self {
+        Self {
+            baud: 115_200,
+            rate_hz: 100.0,
+            response_timeout_ms: 30,
+            retries: 5,
+            max_failed_cycles: 10,
+            reconnect_period_ms: 500,
+        }
+    }
+}
+
+impl Config for Bno055Config {
+    fn validate(&self) -> Result<(), Invalid> {
+        positive("rate_hz", self.rate_hz)?;
+        if self.rate_hz > 100.0 {
+            return Err(Invalid::new("rate_hz", "the BNO055 fuses at 100 Hz: at most 100"));
+        }
+        if self.baud == 0 {
+            return Err(Invalid::new("baud", "must be > 0"));
+        }
+        if self.response_timeout_ms == 0 {
+            return Err(Invalid::new("response_timeout_ms", "must be > 0"));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod shipped_config {
+    #[test]
+    fn the_shipped_file_parses_to_the_defaults() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/bno055.toml");
+        let cfg: super::Bno055Config = safenav_runtime::config::load(Some(&path)).unwrap();
+        assert_eq!(cfg, super::Bno055Config::default());
+    }
+}
