@@ -6,6 +6,8 @@
 //!   protocols, so that the same driver binaries run here as on the robot.
 
 pub mod emulator;
+pub mod robot;
+pub mod scenario;
 pub mod sensors;
 pub mod world;
 

@@ -1,0 +1,255 @@
+//! `safenav-sim`: the simulator process for the multi-process stack, in real time.
+//!
+//! Loads a scenario, integrates the robot from the wheel speeds the base applies
+//! (`safenav/base/applied`) at 200 Hz with actuator lag and slip, serves the emulated
+//! devices on ptys in `--links` (`rplidar`, `bno055`), where the unmodified drivers connect,
+//! and publishes ground truth on `safenav/sim/truth` at 50 Hz (for evaluation only).
+//!
+//! Exit codes: 0 on SIGTERM/SIGINT or at the end of the scenario, 69 when iceoryx2 or a pty
+//! is unavailable, 78 on a bad scenario file.
+
+use clap::Parser;
+use iceoryx2::prelude::*;
+use ipc_types::{AppliedMotion, GroundTruth, Producer, ShapeKind, TruthObstacle, now_ns};
+use rand::SeedableRng;
+use safenav_runtime::config;
+use safenav_runtime::exit;
+use safenav_runtime::ipc::{IpcError, Publisher};
+use safenav_runtime::service::{CommonArgs, Exit, Runtime};
+use safenav_sim::emulator::{Fault, bno055, rplidar};
+use safenav_sim::robot::Robot;
+use safenav_sim::scenario::Scenario;
+use safenav_sim::sensors::{ImuModel, LidarModel, Snapshot};
+use safenav_sim::world::{Shape, World};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, RwLock};
+use std::time::{Duration, Instant};
+
+#[derive(Parser, Debug)]
+#[command(name = "safenav-sim", version, about = "The simulator: world, robot, emulated devices on ptys, ground truth")]
+struct Args {
+    /// Scenario file (config/scenarios/*.toml).
+    #[arg(long)]
+    scenario: PathBuf,
+    /// Folder for the devices' pty links (rplidar, bno055).
+    #[arg(long)]
+    links: PathBuf,
+    /// A device fault DEVICE:KIND@T[+D], repeatable, e.g. rplidar:unplug@20+3.
+    #[arg(long = "fault")]
+    faults: Vec<String>,
+    #[command(flatten)]
+    common: CommonArgs,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    let scenario = match config::load::<Scenario>(Some(&args.scenario)) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("safenav-sim: {e}");
+            return ExitCode::from(exit::CONFIG as u8);
+        }
+    };
+    let faults = match parse_faults(&args.faults) {
+        Ok(f) => f,
+        Err(e) => {
+            eprintln!("safenav-sim: {e}");
+            return ExitCode::from(exit::USAGE as u8);
+        }
+    };
+    let mut rt = match Runtime::start(Producer::Sim, &args.common) {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("safenav-sim: {e}");
+            return ExitCode::from(e.exit_code() as u8);
+        }
+    };
+    let result = run(&mut rt, &scenario, &args.links, &faults);
+    ExitCode::from(rt.finish(result) as u8)
+}
+
+/// `DEVICE:KIND@T[+D]` → (device, fault).
+fn parse_faults(specs: &[String]) -> Result<Vec<(String, Fault)>, String> {
+    specs
+        .iter()
+        .map(|s| {
+            let (device, fault) =
+                s.split_once(':').ok_or_else(|| format!("fault {s:?}: expected DEVICE:KIND@T[+D]"))?;
+            if !["rplidar", "bno055"].contains(&device) {
+                return Err(format!("fault {s:?}: unknown device {device:?} (rplidar, bno055)"));
+            }
+            Ok((device.to_owned(), fault.parse()?))
+        })
+        .collect()
+}
+
+fn for_device(faults: &[(String, Fault)], device: &str) -> Vec<Fault> {
+    faults.iter().filter(|(d, _)| d == device).map(|(_, f)| *f).collect()
+}
+
+fn run(rt: &mut Runtime, sc: &Scenario, links: &std::path::Path, faults: &[(String, Fault)]) -> Result<Exit, IpcError> {
+    let io_err = |what: &str, e: std::io::Error| IpcError { what: what.into(), cause: e.to_string() };
+    std::fs::create_dir_all(links).map_err(|e| io_err("creating the links folder", e))?;
+    let world = sc.world();
+    let params = sc.robot_params();
+    let mut robot = Robot::at(sc.start_pose());
+    let start = Instant::now();
+    let snapshot = Arc::new(RwLock::new(Snapshot {
+        robot: robot.pose,
+        placed: world.placed(0.0),
+        walls: world.walls.clone(),
+        ..Snapshot::default()
+    }));
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut threads = Vec::new();
+
+    // The emulated devices, each on its own thread and pty, reading the shared world.
+    {
+        let (snap, stop, link, faults) =
+            (snapshot.clone(), stop.clone(), links.join("rplidar"), for_device(faults, "rplidar"));
+        let seed = sc.seed;
+        threads.push(
+            std::thread::Builder::new()
+                .name("emu-rplidar".into())
+                .spawn(move || {
+                    let model = LidarModel::default();
+                    let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0x11da);
+                    let mut measure =
+                        |_t: f64, deg: f64| model.measure(&snap.read().expect("snapshot lock"), deg, &mut rng);
+                    let clock = move || start.elapsed().as_secs_f64();
+                    let stopped = || stop.load(Ordering::Relaxed);
+                    rplidar::run(&link, rplidar::RplidarConfig::default(), &faults, &clock, &mut measure, &stopped)
+                })
+                .map_err(|e| io_err("starting the rplidar emulator", e))?,
+        );
+    }
+    {
+        let (snap, stop, link, faults) =
+            (snapshot.clone(), stop.clone(), links.join("bno055"), for_device(faults, "bno055"));
+        let seed = sc.seed;
+        threads.push(
+            std::thread::Builder::new()
+                .name("emu-bno055".into())
+                .spawn(move || {
+                    let mut model = ImuModel::default();
+                    let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0xb055);
+                    let mut reading =
+                        |_t: f64, dt: f64| model.measure(&snap.read().expect("snapshot lock"), dt, &mut rng);
+                    let clock = move || start.elapsed().as_secs_f64();
+                    let stopped = || stop.load(Ordering::Relaxed);
+                    bno055::run(&link, bno055::Bno055Config::default(), &faults, &clock, &mut reading, &stopped)
+                })
+                .map_err(|e| io_err("starting the bno055 emulator", e))?,
+        );
+    }
+
+    let applied = rt.ipc().subscriber::<AppliedMotion>()?;
+    let mut truth = rt.ipc().publisher::<GroundTruth>(Producer::Sim)?;
+    let ws = rt.ipc().waitset()?;
+    let tick = ws
+        .attach_interval(Duration::from_millis(5))
+        .map_err(|e| IpcError { what: "attaching the physics tick".into(), cause: format!("{e:?}") })?;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(sc.seed);
+    let mut wheels = [0.0f64; 2];
+    let mut wheels_at = 0.0f64;
+    let mut last_t = 0.0f64;
+    let mut ticks = 0u64;
+    rt.ready();
+    tracing::info!(scenario = sc.name, links = %links.display(), "simulator running");
+    let duration = sc.duration_s;
+    let result = rt.run(&ws, None, |wake, stats| {
+        if !wake.has_event_from(&tick) {
+            return CallbackProgression::Continue;
+        }
+        let t = start.elapsed().as_secs_f64();
+        match applied.receive_latest() {
+            Ok((Some(a), r)) => {
+                stats.count(&r);
+                wheels = [a.wheel_left_radps, a.wheel_right_radps];
+                wheels_at = t;
+            }
+            Ok((None, r)) => stats.count(&r),
+            Err(e) => stats.error(e.to_string()),
+        }
+        // A motor controller stops by itself when commands stop coming.
+        let target = if t - wheels_at > params.command_timeout_s { [0.0; 2] } else { wheels };
+        robot.step(&params, target, t - last_t, &mut rng);
+        last_t = t;
+        let placed = world.placed(t);
+        {
+            let mut s = snapshot.write().expect("snapshot lock");
+            s.t = t;
+            s.robot = robot.pose;
+            s.v_mps = robot.v_mps;
+            s.accel_mps2 = robot.accel_mps2;
+            s.omega_radps = robot.omega_radps;
+            s.placed = placed.clone();
+        }
+        ticks += 1;
+        if ticks.is_multiple_of(4) {
+            publish_truth(&mut truth, t, &robot, &placed, stats);
+        }
+        if t > duration {
+            tracing::info!("scenario time is up ({duration} s)");
+            return CallbackProgression::Stop;
+        }
+        CallbackProgression::Continue
+    });
+    stop.store(true, Ordering::Relaxed);
+    for t in threads {
+        match t.join() {
+            Ok(Err(e)) => tracing::error!("emulator: {e}"),
+            Err(_) => tracing::error!("an emulator thread panicked"),
+            Ok(Ok(())) => {}
+        }
+    }
+    result
+}
+
+fn publish_truth(
+    truth: &mut Publisher<GroundTruth>,
+    t: f64,
+    robot: &Robot,
+    placed: &[safenav_sim::world::Placed],
+    stats: &mut safenav_runtime::service::Stats,
+) {
+    let p = [robot.pose.x, robot.pose.y];
+    let nearest = World::nearest(placed, p);
+    let result = truth.publish_with(|g| {
+        g.sim_time_s = t;
+        g.pose = robot.pose;
+        g.velocity_world = [robot.v_mps * robot.pose.yaw.cos(), robot.v_mps * robot.pose.yaw.sin()];
+        g.speed_mps = robot.v_mps;
+        g.yaw_rate_radps = robot.omega_radps;
+        g.min_range_m = nearest.map_or(f64::INFINITY, |(d, _)| d);
+        g.min_range_bearing_rad = nearest.map_or(0.0, |(_, i)| {
+            let c = placed[i].center;
+            ((c[1] - p[1]).atan2(c[0] - p[0]) - robot.pose.yaw).rem_euclid(std::f64::consts::TAU)
+        });
+        let n = placed.len().min(ipc_types::MAX_TRUTH_OBSTACLES);
+        g.obstacle_count = n as u32;
+        for (slot, o) in g.obstacles.iter_mut().zip(placed) {
+            let (shape, size, yaw) = match o.shape {
+                Shape::Circle { radius } => (ShapeKind::Circle, [radius, 0.0], 0.0),
+                Shape::Box { half, yaw } => (ShapeKind::Box, half, yaw),
+            };
+            *slot = TruthObstacle {
+                id: o.id,
+                shape: shape.code(),
+                position: o.center,
+                velocity: o.velocity,
+                size,
+                yaw,
+                active: 1,
+                reserved: 0,
+            };
+        }
+        g.header.source_stamp_ns = now_ns();
+    });
+    match result {
+        Ok(_) => stats.messages_out += 1,
+        Err(e) => stats.error(e.to_string()),
+    }
+}

@@ -1,0 +1,125 @@
+//! The robot's body: a differential drive (wheelbase 0.30 m, wheel radius 0.05 m, the
+//! paper's) whose wheels follow their commanded speeds through a first-order actuator lag,
+//! with wheel slip noise, integrated exactly along arcs.
+
+use ipc_types::Pose2D;
+use rand::Rng;
+use rand_distr::{Distribution, Normal};
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotParams {
+    pub wheel_base_m: f64,
+    pub wheel_radius_m: f64,
+    /// Footprint radius (m): the robot's extent for collision checks.
+    pub radius_m: f64,
+    /// Time constant of the wheel speed response (s); 0 = instantaneous.
+    pub actuator_lag_s: f64,
+    /// Relative wheel speed noise σ (slip), e.g. 0.01 = 1 %.
+    pub slip_sigma: f64,
+    /// A motor controller stops on its own when commands stop coming for this long (s).
+    pub command_timeout_s: f64,
+}
+
+impl Default for RobotParams {
+    fn default() -> Self {
+        Self {
+            wheel_base_m: 0.30,
+            wheel_radius_m: 0.05,
+            radius_m: 0.2,
+            actuator_lag_s: 0.05,
+            slip_sigma: 0.01,
+            command_timeout_s: 0.1,
+        }
+    }
+}
+
+/// The robot's state.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Robot {
+    pub pose: Pose2D,
+    /// Actual wheel speeds (rad/s), left and right.
+    pub wheels: [f64; 2],
+    /// Forward speed, its rate of change, yaw rate.
+    pub v_mps: f64,
+    pub accel_mps2: f64,
+    pub omega_radps: f64,
+}
+
+impl Robot {
+    pub fn at(pose: Pose2D) -> Self {
+        Self { pose, ..Self::default() }
+    }
+
+    /// Advances by `dt` with the wheels commanded to `target` (rad/s).
+    pub fn step(&mut self, p: &RobotParams, target: [f64; 2], dt: f64, rng: &mut impl Rng) {
+        if dt <= 0.0 {
+            return;
+        }
+        let alpha = if p.actuator_lag_s > 0.0 { 1.0 - (-dt / p.actuator_lag_s).exp() } else { 1.0 };
+        for k in 0..2 {
+            self.wheels[k] += alpha * (target[k] - self.wheels[k]);
+        }
+        let slip = |w: f64, rng: &mut dyn rand::RngCore| {
+            let n = Normal::new(0.0, p.slip_sigma.max(0.0)).map(|d| d.sample(rng)).unwrap_or(0.0);
+            w * (1.0 + n)
+        };
+        let l = slip(self.wheels[0], rng) * p.wheel_radius_m;
+        let r = slip(self.wheels[1], rng) * p.wheel_radius_m;
+        let v = (l + r) / 2.0;
+        let w = (r - l) / p.wheel_base_m;
+        self.accel_mps2 = (v - self.v_mps) / dt;
+        self.v_mps = v;
+        self.omega_radps = w;
+        let yaw = self.pose.yaw;
+        if w.abs() < 1e-9 {
+            self.pose.x += v * dt * yaw.cos();
+            self.pose.y += v * dt * yaw.sin();
+        } else {
+            // Exact integration along the arc of radius v / ω.
+            let new_yaw = yaw + w * dt;
+            self.pose.x += v / w * (new_yaw.sin() - yaw.sin());
+            self.pose.y -= v / w * (new_yaw.cos() - yaw.cos());
+            self.pose.yaw = new_yaw;
+        }
+        self.pose.yaw = (self.pose.yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn exact() -> RobotParams {
+        RobotParams { actuator_lag_s: 0.0, slip_sigma: 0.0, ..RobotParams::default() }
+    }
+
+    #[test]
+    fn straight_and_circle() {
+        let p = exact();
+        let mut rng = rand::rngs::StdRng::seed_from_u64(1);
+        let mut r = Robot::default();
+        for _ in 0..100 {
+            r.step(&p, [3.0, 3.0], 0.01, &mut rng); // 0.15 m/s for 1 s
+        }
+        assert!((r.pose.x - 0.15).abs() < 1e-12 && r.pose.y.abs() < 1e-12);
+        // ω = 1 rad/s at v = 0.15: right wheel faster; a full circle in 2π s.
+        let mut r = Robot::default();
+        let (v, w) = (0.15, 1.0);
+        let target = [(v - w * 0.15) / 0.05, (v + w * 0.15) / 0.05];
+        for _ in 0..6283 {
+            r.step(&p, target, 0.001, &mut rng);
+        }
+        assert!(r.pose.x.abs() < 1e-3 && r.pose.y.abs() < 1e-3, "back at the start: {:?}", r.pose);
+        assert!((r.omega_radps - 1.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_lag_slows_the_response() {
+        let p = RobotParams { slip_sigma: 0.0, ..RobotParams::default() };
+        let mut rng = rand::rngs::StdRng::seed_from_u64(1);
+        let mut r = Robot::default();
+        r.step(&p, [3.0, 3.0], 0.05, &mut rng);
+        assert!((r.v_mps - 0.15 * (1.0 - (-1.0f64).exp())).abs() < 1e-9, "one time constant: 63 %");
+    }
+}

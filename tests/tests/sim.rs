@@ -1,0 +1,103 @@
+//! The simulator process with the real drivers on its emulated devices, the real watchdog
+//! and base, and stand-ins for the EKF and NMPC: the robot moves when commanded, the
+//! sensors see it move, and it stops when the controller dies.
+
+use ipc_types::{GroundTruth, ImuSample, LidarScan};
+use safenav_runtime::ipc::{Domain, Ipc};
+use safenav_tests::harness::{TestDomain, bin, wait_until};
+use std::time::{Duration, Instant};
+
+fn scenario(name: &str) -> String {
+    format!("{}/../config/scenarios/{name}.toml", env!("CARGO_MANIFEST_DIR"))
+}
+
+#[test]
+fn the_closed_loop_moves_the_robot_and_the_sensors_see_it() {
+    let d = TestDomain::new();
+    let links = d.dir().join("dev");
+    let links_s = links.to_str().unwrap().to_owned();
+    let _sim = d.spawn(&bin("safenav-sim"), &["--scenario", &scenario("straight"), "--links", &links_s]);
+    assert!(wait_until(Duration::from_secs(10), || links.join("rplidar").exists() && links.join("bno055").exists()));
+    let _lidar = d.spawn(&bin("safenav-rplidar"), &["--device", &format!("{links_s}/rplidar")]);
+    let _imu = d.spawn(&bin("safenav-bno055"), &["--device", &format!("{links_s}/bno055")]);
+    // No radar driver in this test: the watchdog does not wait for one.
+    let wd_cfg = d.dir().join("watchdog.toml");
+    std::fs::write(
+        &wd_cfg,
+        "[sensors]\nradar_max_age_ms = 0\n[processes]\nwatch = [\"nmpc\", \"ekf\", \"imu\", \"lidar\"]\n",
+    )
+    .unwrap();
+    let watchdog = d.spawn(&bin("safenav-watchdog"), &["--config", wd_cfg.to_str().unwrap()]);
+    let _base = d.spawn(&bin("safenav-base"), &[]);
+    let standin = bin("standin");
+    let _ekf = d.spawn(&standin, &["--name", "ekf", "publish", "--topic", "state", "--rate", "10"]);
+    let nmpc =
+        d.spawn(&standin, &["--name", "nmpc", "publish", "--topic", "command", "--rate", "10.2", "--v", "0.15"]);
+
+    let ipc = Ipc::open("test-sim", &Domain::new(d.name()).unwrap()).unwrap();
+    let truth = ipc.subscriber::<GroundTruth>().unwrap();
+    let lidar = ipc.subscriber::<LidarScan>().unwrap();
+    let imu = ipc.subscriber::<ImuSample>().unwrap();
+    let mut truths: Vec<GroundTruth> = Vec::new();
+    let mut scans: Vec<Box<LidarScan>> = Vec::new();
+    let mut imus: Vec<ImuSample> = Vec::new();
+    let poll =
+        |secs: f64, truths: &mut Vec<GroundTruth>, scans: &mut Vec<Box<LidarScan>>, imus: &mut Vec<ImuSample>| {
+            let start = Instant::now();
+            while start.elapsed().as_secs_f64() < secs {
+                let _ = truth.receive_each(|m| truths.push(*m));
+                let _ = lidar.receive_each(|m| scans.push(Box::new(*m)));
+                let _ = imu.receive_each(|m| imus.push(*m));
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        };
+    // Start-up (drivers' init, the watchdog's three fresh commands), then drive.
+    poll(4.0, &mut truths, &mut scans, &mut imus);
+    let moving_from = truths.iter().position(|t| t.speed_mps > 0.1);
+    assert!(moving_from.is_some(), "the robot never moved\n{}", watchdog.stderr());
+    truths.clear();
+    scans.clear();
+    imus.clear();
+    poll(3.0, &mut truths, &mut scans, &mut imus);
+
+    let (first, last) = (truths.first().unwrap(), truths.last().unwrap());
+    let rate = (truths.len() - 1) as f64 / (last.sim_time_s - first.sim_time_s);
+    assert!((rate - 50.0).abs() < 5.0, "truth at {rate:.1} Hz");
+    let speed = (last.pose.x - first.pose.x) / (last.sim_time_s - first.sim_time_s);
+    assert!((speed - 0.15).abs() < 0.01, "driven at {speed:.3} m/s");
+    assert!(last.pose.y.abs() < 0.1 && last.pose.yaw.abs() < 0.1, "{:?}", last.pose);
+
+    // The LiDAR sees the rear wall (x = -1) recede as the robot advances.
+    let mut errors = Vec::new();
+    for s in scans.iter().skip(1) {
+        let at = s.header.source_stamp_ns;
+        let t = truths.iter().min_by_key(|t| t.header.stamp_ns.abs_diff(at)).unwrap();
+        let rear = s
+            .points()
+            .iter()
+            .filter(|p| ((p.angle_rad as f64).to_degrees() - 180.0).abs() < 1.0)
+            .map(|p| p.range_m as f64);
+        for r in rear {
+            errors.push(r - (t.pose.x + 1.0));
+        }
+    }
+    assert!(errors.len() > 5, "no rear samples");
+    let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+    assert!(mean.abs() < 0.08, "rear wall range error {mean:.3} m over {} samples", errors.len());
+    let gz = imus.iter().map(|m| m.gyro_radps[2]).sum::<f64>() / imus.len() as f64;
+    let az = imus.iter().map(|m| m.accel_mps2[2]).sum::<f64>() / imus.len() as f64;
+    assert!(imus.len() > 250, "{} IMU samples in 3 s", imus.len());
+    assert!(gz.abs() < 0.005 && (az - 9.80665).abs() < 0.02, "gyro z {gz}, accel z {az}");
+
+    // Kill the controller: the base zeroes, the wheels spin down.
+    nmpc.signal(libc::SIGKILL);
+    let killed_at = ipc_types::now_ns();
+    truths.clear();
+    poll(1.0, &mut truths, &mut scans, &mut imus);
+    let stopped = truths.iter().find(|t| t.speed_mps.abs() < 0.005).expect("the robot did not stop");
+    let after = (stopped.header.stamp_ns - killed_at) as f64 / 1e6;
+    assert!(after < 400.0, "robot still moving {after:.0} ms after the kill");
+    println!(
+        "closed loop: {speed:.3} m/s, rear-wall error {mean:.3} m, stopped {after:.0} ms after the NMPC was killed"
+    );
+}
