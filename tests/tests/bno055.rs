@@ -38,7 +38,7 @@ fn a_hundred_hertz_of_plausible_readings() {
     assert!((mx_m - 20e-6).abs() < 2e-6 && (mx_sd - 6e-6).abs() < 1.5e-6, "mag x {mx_m:e} ± {mx_sd:e}");
     for (_, m) in s {
         assert_eq!(m.calibration, [3, 3, 3, 3]);
-        assert!((m.orientation_wxyz[0] - 1.0).abs() < 1e-3);
+        assert!((m.orientation_wxyz[0] - 1.0).abs() < 1e-3, "heading noise of 1° keeps w within 1e-3 of 1");
     }
     let counters = r.health_counters("Imu").expect("driver health");
     assert!(counters[1] > 0, "the emulator's ~1 % BUS_OVER_RUN answers were retried: {counters:?}");

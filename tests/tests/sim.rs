@@ -7,32 +7,59 @@ use safenav_runtime::ipc::{Domain, Ipc};
 use safenav_tests::harness::{TestDomain, bin, wait_until};
 use std::time::{Duration, Instant};
 
+/// One full stack at a time: two on two cores would race for the CPU.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn scenario(name: &str) -> String {
     format!("{}/../config/scenarios/{name}.toml", env!("CARGO_MANIFEST_DIR"))
 }
 
+/// The simulator, the real drivers, watchdog and base, an EKF (real or stand-in) and a
+/// stand-in NMPC driving straight at `v`.
+struct Loop {
+    d: TestDomain,
+    children: Vec<safenav_tests::harness::Child>,
+    nmpc: safenav_tests::harness::Child,
+}
+
+impl Loop {
+    fn start(scenario_name: &str, real_ekf: bool, v: &str) -> Self {
+        let d = TestDomain::new();
+        let links = d.dir().join("dev");
+        let links_s = links.to_str().unwrap().to_owned();
+        let sim = d.spawn(&bin("safenav-sim"), &["--scenario", &scenario(scenario_name), "--links", &links_s]);
+        let mut children = vec![sim];
+        assert!(wait_until(Duration::from_secs(10), || links.join("rplidar").exists() && links.join("bno055").exists()));
+        children.push(d.spawn(&bin("safenav-rplidar"), &["--device", &format!("{links_s}/rplidar")]));
+        children.push(d.spawn(&bin("safenav-bno055"), &["--device", &format!("{links_s}/bno055")]));
+        // No radar driver in these tests: neither the watchdog nor the EKF waits for one.
+        let wd_cfg = d.dir().join("watchdog.toml");
+        let wd_text = "[sensors]\nradar_max_age_ms = 0\n[processes]\nwatch = [\"nmpc\", \"ekf\", \"imu\", \"lidar\"]\n";
+        std::fs::write(&wd_cfg, wd_text).unwrap();
+        children.push(d.spawn(&bin("safenav-watchdog"), &["--config", wd_cfg.to_str().unwrap()]));
+        children.push(d.spawn(&bin("safenav-base"), &[]));
+        let standin = bin("standin");
+        if real_ekf {
+            let ekf_cfg = d.dir().join("ekf.toml");
+            std::fs::write(&ekf_cfg, "radar_max_age_ms = 0\n").unwrap();
+            children.push(d.spawn(&bin("safenav-ekf"), &["--config", ekf_cfg.to_str().unwrap()]));
+        } else {
+            children.push(d.spawn(&standin, &["--name", "ekf", "publish", "--topic", "state", "--rate", "10"]));
+        }
+        let nmpc = d.spawn(&standin, &["--name", "nmpc", "publish", "--topic", "command", "--rate", "10.2", "--v", v]);
+        Self { d, children, nmpc }
+    }
+
+    fn logs(&self) -> String {
+        self.children.iter().map(|c| format!("--- {}\n{}", c.tag(), c.stderr())).collect()
+    }
+}
+
 #[test]
 fn the_closed_loop_moves_the_robot_and_the_sensors_see_it() {
-    let d = TestDomain::new();
-    let links = d.dir().join("dev");
-    let links_s = links.to_str().unwrap().to_owned();
-    let _sim = d.spawn(&bin("safenav-sim"), &["--scenario", &scenario("straight"), "--links", &links_s]);
-    assert!(wait_until(Duration::from_secs(10), || links.join("rplidar").exists() && links.join("bno055").exists()));
-    let _lidar = d.spawn(&bin("safenav-rplidar"), &["--device", &format!("{links_s}/rplidar")]);
-    let _imu = d.spawn(&bin("safenav-bno055"), &["--device", &format!("{links_s}/bno055")]);
-    // No radar driver in this test: the watchdog does not wait for one.
-    let wd_cfg = d.dir().join("watchdog.toml");
-    std::fs::write(
-        &wd_cfg,
-        "[sensors]\nradar_max_age_ms = 0\n[processes]\nwatch = [\"nmpc\", \"ekf\", \"imu\", \"lidar\"]\n",
-    )
-    .unwrap();
-    let watchdog = d.spawn(&bin("safenav-watchdog"), &["--config", wd_cfg.to_str().unwrap()]);
-    let _base = d.spawn(&bin("safenav-base"), &[]);
-    let standin = bin("standin");
-    let _ekf = d.spawn(&standin, &["--name", "ekf", "publish", "--topic", "state", "--rate", "10"]);
-    let nmpc =
-        d.spawn(&standin, &["--name", "nmpc", "publish", "--topic", "command", "--rate", "10.2", "--v", "0.15"]);
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let l = Loop::start("straight", false, "0.15");
+    let (d, nmpc) = (&l.d, &l.nmpc);
 
     let ipc = Ipc::open("test-sim", &Domain::new(d.name()).unwrap()).unwrap();
     let truth = ipc.subscriber::<GroundTruth>().unwrap();
@@ -52,9 +79,12 @@ fn the_closed_loop_moves_the_robot_and_the_sensors_see_it() {
             }
         };
     // Start-up (drivers' init, the watchdog's three fresh commands), then drive.
-    poll(4.0, &mut truths, &mut scans, &mut imus);
-    let moving_from = truths.iter().position(|t| t.speed_mps > 0.1);
-    assert!(moving_from.is_some(), "the robot never moved\n{}", watchdog.stderr());
+    let started = Instant::now();
+    while !truths.iter().any(|t| t.speed_mps > 0.1) {
+        assert!(started.elapsed() < Duration::from_secs(20), "the robot never moved\n{}", l.logs());
+        poll(0.2, &mut truths, &mut scans, &mut imus);
+    }
+    poll(0.5, &mut truths, &mut scans, &mut imus); // past the wheels' spin-up
     truths.clear();
     scans.clear();
     imus.clear();
@@ -99,5 +129,51 @@ fn the_closed_loop_moves_the_robot_and_the_sensors_see_it() {
     assert!(after < 400.0, "robot still moving {after:.0} ms after the kill");
     println!(
         "closed loop: {speed:.3} m/s, rear-wall error {mean:.3} m, stopped {after:.0} ms after the NMPC was killed"
+    );
+}
+
+#[test]
+fn the_ekf_follows_the_robot_from_imu_and_applied_motion() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    use ipc_types::StateEstimate;
+    let l = Loop::start("experiment", true, "0.1");
+    let ipc = Ipc::open("test-ekf", &Domain::new(l.d.name()).unwrap()).unwrap();
+    let truth = ipc.subscriber::<GroundTruth>().unwrap();
+    let state = ipc.subscriber::<StateEstimate>().unwrap();
+    let mut truths: Vec<GroundTruth> = Vec::new();
+    let mut states: Vec<Box<StateEstimate>> = Vec::new();
+    let start = Instant::now();
+    while start.elapsed().as_secs_f64() < 9.0 {
+        let _ = truth.receive_each(|m| truths.push(*m));
+        let _ = state.receive_each(|m| states.push(Box::new(*m)));
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let moving = truths.iter().filter(|t| t.speed_mps > 0.05).count();
+    assert!(moving > 100, "the robot hardly moved\n{}", l.logs());
+    let (mut pos_err, mut vel_err) = (Vec::new(), Vec::new());
+    for s in states.iter().filter(|s| s.stale & ipc_types::stale::ESTIMATE == 0) {
+        let Some(t) = truths.iter().min_by_key(|t| t.header.stamp_ns.abs_diff(s.header.stamp_ns)) else { continue };
+        if t.header.stamp_ns.abs_diff(s.header.stamp_ns) > 15_000_000 {
+            continue;
+        }
+        pos_err.push((s.pose.x - t.pose.x).hypot(s.pose.y - t.pose.y));
+        vel_err.push((s.speed_mps - t.speed_mps).abs());
+    }
+    assert!(pos_err.len() > 50, "{} comparable estimates\n{}", pos_err.len(), l.logs());
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let (pe, ve) = (mean(&pos_err), mean(&vel_err));
+    assert!(pe < 0.10, "position error mean {pe:.3} m");
+    assert!(ve < 0.02, "speed error mean {ve:.4} m/s");
+    // The two static obstacles ahead (r = 0.1 at (1, 0) and (2, 0)) are tracked.
+    let last = states.last().unwrap();
+    let found = |c: [f64; 2]| last.tracks().iter().any(|t| (t.position[0] - c[0]).hypot(t.position[1] - c[1]) < 0.15);
+    assert!(
+        found([1.0, 0.0]) || found([2.0, 0.0]),
+        "tracks: {:?}",
+        last.tracks().iter().map(|t| t.position).collect::<Vec<_>>()
+    );
+    println!(
+        "ekf in the loop: position error mean {pe:.4} m, speed error mean {ve:.4} m/s over {} estimates",
+        pos_err.len()
     );
 }

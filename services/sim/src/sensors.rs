@@ -67,6 +67,8 @@ pub struct ImuModel {
     pub gyro_walk: f64,
     /// Earth's field in the world frame (T): north along world +x, pointing down.
     pub earth_field_tesla: [f64; 3],
+    /// Heading noise of the fused (NDOF) orientation (rad).
+    pub sigma_yaw_rad: f64,
     walk: [f64; 3],
 }
 
@@ -79,6 +81,7 @@ impl Default for ImuModel {
             gyro_bias_radps: [0.0; 3],
             gyro_walk: 0.0,
             earth_field_tesla: [20e-6, 0.0, -40e-6],
+            sigma_yaw_rad: 1.0f64.to_radians(),
             walk: [0.0; 3],
         }
     }
@@ -128,7 +131,8 @@ impl ImuModel {
         for m in &mut mag {
             *m += gauss(rng, self.sigma_mag_tesla);
         }
-        let half = snap.robot.yaw / 2.0;
+        let yaw = snap.robot.yaw + gauss(rng, self.sigma_yaw_rad);
+        let half = yaw / 2.0;
         ImuReading {
             accel_mps2: accel,
             linear_accel_mps2: [accel[0], accel[1], accel[2] - G],
@@ -136,7 +140,7 @@ impl ImuModel {
             gyro_radps: gyro,
             mag_tesla: mag,
             quaternion: [half.cos(), 0.0, 0.0, half.sin()],
-            euler_rad: [(-snap.robot.yaw).rem_euclid(std::f64::consts::TAU), 0.0, 0.0],
+            euler_rad: [(-yaw).rem_euclid(std::f64::consts::TAU), 0.0, 0.0],
             temperature_c: 25.0,
         }
     }

@@ -1,0 +1,85 @@
+//! `config/ekf.toml`.
+
+use crate::filter::FilterNoise;
+use crate::tracker::TrackerConfig;
+use safenav_runtime::config::{Config, Invalid, positive};
+use serde::Deserialize;
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EkfConfig {
+    /// The robot's start pose in the world frame: x (m), y (m), yaw (deg).
+    pub start: [f64; 3],
+    /// An estimate goes out on every LiDAR scan and at least this often (ms).
+    pub publish_period_ms: u64,
+    /// Inputs older than this are stale (flagged in the estimate; 0 = not expected).
+    pub imu_max_age_ms: u64,
+    pub lidar_max_age_ms: u64,
+    pub radar_max_age_ms: u64,
+    /// Zero-velocity updates once the applied command has been zero this long (s).
+    pub zupt_after_s: f64,
+    pub filter: FilterNoise,
+    pub tracker: TrackerConfig,
+}
+
+impl Default for EkfConfig {
+    fn default() -> Self {
+        Self {
+            start: [0.0; 3],
+            publish_period_ms: 50,
+            imu_max_age_ms: 100,
+            lidar_max_age_ms: 400,
+            radar_max_age_ms: 500,
+            zupt_after_s: 0.3,
+            filter: FilterNoise::default(),
+            tracker: TrackerConfig::default(),
+        }
+    }
+}
+
+impl Config for EkfConfig {
+    fn validate(&self) -> Result<(), Invalid> {
+        if self.publish_period_ms == 0 || self.publish_period_ms > 100 {
+            return Err(Invalid::new("publish_period_ms", "must be 1..=100 (at least 10 Hz)"));
+        }
+        positive("filter.accel_mps2", self.filter.accel_mps2)?;
+        positive("filter.gyro_radps", self.filter.gyro_radps)?;
+        positive("filter.yaw_rad", self.filter.yaw_rad)?;
+        positive("filter.command_v_mps", self.filter.command_v_mps)?;
+        positive("filter.command_w_radps", self.filter.command_w_radps)?;
+        positive("filter.gate", self.filter.gate)?;
+        positive("tracker.lidar_sigma_m", self.tracker.lidar_sigma_m)?;
+        positive("tracker.radar_sigma_m", self.tracker.radar_sigma_m)?;
+        positive("tracker.coast_s", self.tracker.coast_s)?;
+        if self.tracker.min_cluster_points == 0 {
+            return Err(Invalid::new("tracker.min_cluster_points", "must be at least 1"));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_shipped_file_parses_to_the_defaults() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/ekf.toml");
+        let cfg: super::EkfConfig = safenav_runtime::config::load(Some(&path)).unwrap();
+        let d = super::EkfConfig::default();
+        assert_eq!(cfg.tracker, d.tracker);
+        assert!((cfg.filter.accel_mps2 - d.filter.accel_mps2).abs() < 1e-9);
+        assert!((cfg.filter.gyro_radps - d.filter.gyro_radps).abs() < 1e-12);
+        assert_eq!(
+            (cfg.start, cfg.publish_period_ms, cfg.zupt_after_s),
+            (d.start, d.publish_period_ms, d.zupt_after_s)
+        );
+    }
+
+    #[test]
+    fn bad_values_name_the_key() {
+        let e = safenav_runtime::config::parse::<super::EkfConfig>(
+            "[filter]\ngate = -1.0\n",
+            std::path::Path::new("e.toml"),
+        );
+        assert!(e.unwrap_err().to_string().contains("filter.gate"));
+    }
+}

@@ -1,0 +1,457 @@
+//! Obstacle tracks: LiDAR clusters fitted with circles, a constant-velocity Kalman filter
+//! per track, Mahalanobis gating, and range-only radar updates for the tracks inside the
+//! radar's cone, which is how a person who walks into the LiDAR's blanked sector stays
+//! tracked.
+//!
+//! Birth: an unmatched cluster starts a tentative track; two hits confirm it. Death: a
+//! tentative track not seen for `tentative_s`, a confirmed one not updated for `coast_s`,
+//! or `blind_coast_s` while it sits where the LiDAR cannot see (its blanked sector).
+
+use ipc_types::{LidarScan, Pose2D, SensorKind};
+use nalgebra::{Matrix2, Matrix4, SMatrix, Vector2, Vector4};
+
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrackerConfig {
+    /// LiDAR range σ (m): the paper's 0.030.
+    pub lidar_sigma_m: f64,
+    /// Radar range σ (m): the paper's 0.00505.
+    pub radar_sigma_m: f64,
+    /// Neighbouring returns further apart than this (plus 3 % of range) split clusters.
+    pub cluster_gap_m: f64,
+    /// Clusters wider than this are structure (walls), not obstacles.
+    pub max_obstacle_width_m: f64,
+    pub min_cluster_points: usize,
+    /// Acceleration noise of the constant-velocity model (m/s²).
+    pub accel_noise: f64,
+    /// χ² gate for 2-D association (99 %: 9.21) and for 1-D radar ranges (99 %: 6.63).
+    pub gate_2d: f64,
+    pub gate_1d: f64,
+    pub tentative_s: f64,
+    pub coast_s: f64,
+    pub blind_coast_s: f64,
+}
+
+impl Default for TrackerConfig {
+    fn default() -> Self {
+        Self {
+            lidar_sigma_m: 0.030,
+            radar_sigma_m: 0.00505,
+            cluster_gap_m: 0.12,
+            max_obstacle_width_m: 1.0,
+            min_cluster_points: 3,
+            accel_noise: 0.5,
+            gate_2d: 9.21,
+            gate_1d: 6.63,
+            tentative_s: 0.6,
+            coast_s: 1.5,
+            blind_coast_s: 8.0,
+        }
+    }
+}
+
+/// A circle fitted to one cluster, in the world frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Detection {
+    pub center: [f64; 2],
+    pub radius: f64,
+}
+
+#[derive(Debug, Clone)]
+pub struct Track {
+    pub id: u32,
+    /// (px, py, vx, vy), world.
+    pub x: Vector4<f64>,
+    pub p: Matrix4<f64>,
+    pub radius: f64,
+    pub last_sensor: SensorKind,
+    pub born_s: f64,
+    pub updated_s: f64,
+    pub hits: u32,
+}
+
+impl Track {
+    pub fn confirmed(&self) -> bool {
+        self.hits >= 2
+    }
+
+    pub fn center(&self) -> [f64; 2] {
+        [self.x[0], self.x[1]]
+    }
+}
+
+/// Where the sensors look, in the robot frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Coverage {
+    /// LiDAR blanked sector: [start, start + width) bearings (rad).
+    pub blind_start: f64,
+    pub blind_width: f64,
+    pub lidar_max_m: f64,
+}
+
+fn in_sector(bearing: f64, start: f64, width: f64) -> bool {
+    (bearing - start).rem_euclid(std::f64::consts::TAU) < width
+}
+
+/// Splits a scan (sorted by bearing) into clusters and fits a circle to each small one.
+pub fn detect(scan: &LidarScan, robot: &Pose2D, cfg: &TrackerConfig) -> Vec<Detection> {
+    let pts: Vec<(f64, f64)> = scan
+        .points()
+        .iter()
+        .filter(|p| p.range_m.is_finite())
+        .map(|p| (p.angle_rad as f64, p.range_m as f64))
+        .collect();
+    let xy = |&(a, r): &(f64, f64)| [r * a.cos(), r * a.sin()];
+    let mut clusters: Vec<Vec<(f64, f64)>> = Vec::new();
+    for p in &pts {
+        let split = clusters.last().and_then(|c| c.last()).is_none_or(|q| {
+            let (a, b) = (xy(p), xy(q));
+            let gap = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+            gap > cfg.cluster_gap_m + 0.03 * p.1
+        });
+        if split {
+            clusters.push(Vec::new());
+        }
+        clusters.last_mut().expect("pushed").push(*p);
+    }
+    // The scan wraps at 2π: the last cluster may continue the first.
+    if clusters.len() > 1 {
+        let (first, last) = (clusters[0][0], *clusters.last().unwrap().last().unwrap());
+        let (a, b) = (xy(&first), xy(&last));
+        if ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt() <= cfg.cluster_gap_m + 0.03 * first.1 {
+            let tail = clusters.pop().unwrap();
+            clusters[0].splice(0..0, tail);
+        }
+    }
+    let (s, c) = robot.yaw.sin_cos();
+    clusters
+        .iter()
+        .filter(|cl| cl.len() >= cfg.min_cluster_points)
+        .filter_map(|cl| {
+            let (a, b) = (xy(&cl[0]), xy(cl.last().unwrap()));
+            let width = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+            if width > cfg.max_obstacle_width_m {
+                return None;
+            }
+            // The visible arc is the near half of the circle: push the mean point back
+            // along the line of sight by the radius.
+            let radius = (width / 2.0).clamp(0.05, cfg.max_obstacle_width_m / 2.0);
+            let n = cl.len() as f64;
+            let mx = cl.iter().map(|p| xy(p)[0]).sum::<f64>() / n;
+            let my = cl.iter().map(|p| xy(p)[1]).sum::<f64>() / n;
+            let d = (mx * mx + my * my).sqrt().max(1e-6);
+            let local = [mx + radius * mx / d, my + radius * my / d];
+            Some(Detection {
+                center: [robot.x + c * local[0] - s * local[1], robot.y + s * local[0] + c * local[1]],
+                radius,
+            })
+        })
+        .collect()
+}
+
+#[derive(Debug, Clone)]
+pub struct Tracker {
+    pub cfg: TrackerConfig,
+    pub tracks: Vec<Track>,
+    next_id: u32,
+    now_s: f64,
+}
+
+impl Tracker {
+    pub fn new(cfg: TrackerConfig) -> Self {
+        Self { cfg, tracks: Vec::new(), next_id: 1, now_s: 0.0 }
+    }
+
+    /// Constant-velocity prediction to `t` (s).
+    pub fn predict(&mut self, t: f64) {
+        let dt = t - self.now_s;
+        self.now_s = t;
+        if dt <= 0.0 {
+            return;
+        }
+        let mut f = Matrix4::identity();
+        f[(0, 2)] = dt;
+        f[(1, 3)] = dt;
+        let q = self.cfg.accel_noise.powi(2);
+        let (dt2, dt3, dt4) = (dt * dt, dt * dt * dt, dt * dt * dt * dt);
+        let mut qm = Matrix4::zeros();
+        for (i, j) in [(0, 2), (1, 3)] {
+            qm[(i, i)] = dt4 / 4.0 * q;
+            qm[(i, j)] = dt3 / 2.0 * q;
+            qm[(j, i)] = dt3 / 2.0 * q;
+            qm[(j, j)] = dt2 * q;
+        }
+        for t in &mut self.tracks {
+            t.x = f * t.x;
+            t.p = f * t.p * f.transpose() + qm;
+        }
+    }
+
+    /// LiDAR detections at time `t` (already predicted to `t`).
+    pub fn update_lidar(&mut self, detections: &[Detection], robot: &Pose2D) {
+        let sigma = self.cfg.lidar_sigma_m;
+        let mut used = vec![false; detections.len()];
+        // Greedy nearest-neighbour in Mahalanobis distance, confirmed tracks first.
+        let mut order: Vec<usize> = (0..self.tracks.len()).collect();
+        order.sort_by_key(|&i| std::cmp::Reverse(self.tracks[i].hits));
+        for ti in order {
+            let t = &self.tracks[ti];
+            let s = t.p.fixed_view::<2, 2>(0, 0) + Matrix2::identity() * (sigma * sigma + 0.02f64.powi(2));
+            let Some(s_inv) = s.try_inverse() else { continue };
+            let best = detections
+                .iter()
+                .enumerate()
+                .filter(|(j, _)| !used[*j])
+                .map(|(j, d)| {
+                    let y = Vector2::new(d.center[0] - t.x[0], d.center[1] - t.x[1]);
+                    (j, (y.transpose() * s_inv * y)[0])
+                })
+                .filter(|(_, m)| *m < self.cfg.gate_2d)
+                .min_by(|a, b| a.1.total_cmp(&b.1));
+            if let Some((j, _)) = best {
+                used[j] = true;
+                self.correct_position(ti, &detections[j], sigma);
+            }
+        }
+        for (j, d) in detections.iter().enumerate() {
+            if !used[j] {
+                self.birth(d);
+            }
+        }
+        let _ = robot;
+    }
+
+    fn correct_position(&mut self, ti: usize, d: &Detection, sigma: f64) {
+        let now = self.now_s;
+        let t = &mut self.tracks[ti];
+        let h = SMatrix::<f64, 2, 4>::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0);
+        // The circle fit adds its own scatter to the range noise.
+        let r = Matrix2::identity() * (sigma * sigma + 0.02f64.powi(2));
+        let s = h * t.p * h.transpose() + r;
+        let Some(s_inv) = s.try_inverse() else { return };
+        let k = t.p * h.transpose() * s_inv;
+        let y = Vector2::new(d.center[0] - t.x[0], d.center[1] - t.x[1]);
+        t.x += k * y;
+        let ikh = Matrix4::identity() - k * h;
+        t.p = ikh * t.p * ikh.transpose() + k * r * k.transpose();
+        t.p = (t.p + t.p.transpose()) * 0.5;
+        t.radius = 0.8 * t.radius + 0.2 * d.radius;
+        t.last_sensor = SensorKind::Lidar;
+        t.updated_s = now;
+        t.hits = t.hits.saturating_add(1);
+    }
+
+    fn birth(&mut self, d: &Detection) {
+        let mut p = Matrix4::zeros();
+        p[(0, 0)] = 0.05f64.powi(2);
+        p[(1, 1)] = 0.05f64.powi(2);
+        p[(2, 2)] = 0.5f64.powi(2);
+        p[(3, 3)] = 0.5f64.powi(2);
+        self.tracks.push(Track {
+            id: self.next_id,
+            x: Vector4::new(d.center[0], d.center[1], 0.0, 0.0),
+            p,
+            radius: d.radius,
+            last_sensor: SensorKind::Lidar,
+            born_s: self.now_s,
+            updated_s: self.now_s,
+            hits: 1,
+        });
+        self.next_id += 1;
+    }
+
+    /// Range-only radar peaks from a sensor at `sensor` (world pose) with cone `fov`:
+    /// each peak updates the best-gated confirmed track inside the cone.
+    pub fn update_radar(&mut self, ranges: &[f64], sensor: &Pose2D, fov: f64) -> usize {
+        let sigma = self.cfg.radar_sigma_m;
+        let mut updated = 0;
+        let mut taken = vec![false; self.tracks.len()];
+        for &rho in ranges {
+            let mut best: Option<(usize, f64)> = None;
+            for (i, t) in self.tracks.iter().enumerate() {
+                if taken[i] || !t.confirmed() {
+                    continue;
+                }
+                let (dx, dy) = (t.x[0] - sensor.x, t.x[1] - sensor.y);
+                let dist = (dx * dx + dy * dy).sqrt().max(1e-6);
+                let bearing = dy.atan2(dx) - sensor.yaw;
+                if !in_sector(bearing + fov / 2.0 + 0.1, 0.0, fov + 0.2) {
+                    continue;
+                }
+                let h = Vector4::new(dx / dist, dy / dist, 0.0, 0.0);
+                let s = (h.transpose() * t.p * h)[0] + sigma * sigma + 0.01f64.powi(2);
+                let y = rho - (dist - t.radius);
+                let m = y * y / s;
+                if m < self.cfg.gate_1d && best.is_none_or(|b| m < b.1) {
+                    best = Some((i, m));
+                }
+            }
+            if let Some((i, _)) = best {
+                taken[i] = true;
+                self.correct_range(i, rho, sensor, sigma);
+                updated += 1;
+            }
+        }
+        updated
+    }
+
+    fn correct_range(&mut self, i: usize, rho: f64, sensor: &Pose2D, sigma: f64) {
+        let now = self.now_s;
+        let t = &mut self.tracks[i];
+        let (dx, dy) = (t.x[0] - sensor.x, t.x[1] - sensor.y);
+        let dist = (dx * dx + dy * dy).sqrt().max(1e-6);
+        let h = Vector4::new(dx / dist, dy / dist, 0.0, 0.0);
+        // The surface point hit is uncertain with the radius: add that to the range noise.
+        let r = sigma * sigma + 0.01f64.powi(2);
+        let s = (h.transpose() * t.p * h)[0] + r;
+        let k = t.p * h / s;
+        t.x += k * (rho - (dist - t.radius));
+        let ikh = Matrix4::identity() - k * h.transpose();
+        t.p = ikh * t.p * ikh.transpose() + k * k.transpose() * r;
+        t.p = (t.p + t.p.transpose()) * 0.5;
+        t.last_sensor = SensorKind::Radar;
+        t.updated_s = now;
+    }
+
+    /// Drops tracks by the death rules; `robot` and `coverage` say what the LiDAR can see.
+    pub fn prune(&mut self, robot: &Pose2D, coverage: &Coverage) {
+        let now = self.now_s;
+        let cfg = self.cfg.clone();
+        self.tracks.retain(|t| {
+            let age = now - t.updated_s;
+            if !t.confirmed() {
+                return age <= cfg.tentative_s;
+            }
+            let (dx, dy) = (t.x[0] - robot.x, t.x[1] - robot.y);
+            let bearing = dy.atan2(dx) - robot.yaw;
+            let hidden = in_sector(bearing, coverage.blind_start, coverage.blind_width)
+                || (dx * dx + dy * dy).sqrt() > coverage.lidar_max_m;
+            age <= if hidden { cfg.blind_coast_s } else { cfg.coast_s }
+        });
+        // A coasting track slows down: an unobserved person is more likely to stand still
+        // than to keep walking forever.
+        for t in &mut self.tracks {
+            if now - t.updated_s > 0.5 {
+                t.x[2] *= 0.98;
+                t.x[3] *= 0.98;
+            }
+        }
+    }
+
+    /// Robot centre to the nearest confirmed track's surface.
+    pub fn min_range(&self, robot: &Pose2D) -> f64 {
+        self.tracks
+            .iter()
+            .filter(|t| t.confirmed())
+            .map(|t| ((t.x[0] - robot.x).powi(2) + (t.x[1] - robot.y).powi(2)).sqrt() - t.radius)
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    pub fn now_s(&self) -> f64 {
+        self.now_s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ipc_types::LidarPoint;
+
+    /// A synthetic 720-point scan of circles seen from `robot`, blanked in [0, 90°).
+    pub fn scan_of(circles: &[([f64; 2], f64)], robot: &Pose2D, blind: bool) -> Box<LidarScan> {
+        let mut s = Box::new(LidarScan { count: 720, range_max_m: 12.0, ..LidarScan::default() });
+        for k in 0..720 {
+            let a = k as f64 * std::f64::consts::TAU / 720.0;
+            let wa = robot.yaw + a;
+            let (dx, dy) = (wa.cos(), wa.sin());
+            let mut best = f64::INFINITY;
+            for &(c, r) in circles {
+                let oc = [robot.x - c[0], robot.y - c[1]];
+                let b = oc[0] * dx + oc[1] * dy;
+                let disc = b * b - (oc[0] * oc[0] + oc[1] * oc[1] - r * r);
+                if disc >= 0.0 {
+                    let t = -b - disc.sqrt();
+                    if t > 0.0 {
+                        best = best.min(t);
+                    }
+                }
+            }
+            let blanked = blind && a < std::f64::consts::FRAC_PI_2;
+            s.points[k] = LidarPoint {
+                angle_rad: a as f32,
+                range_m: if blanked { f32::INFINITY } else { best as f32 },
+                quality: 40,
+                reserved: [0; 3],
+            };
+        }
+        s
+    }
+
+    #[test]
+    fn clusters_become_circles_where_the_obstacles_are() {
+        let robot = Pose2D { x: 0.0, y: 0.0, yaw: 0.3 };
+        let scan = scan_of(&[([2.0, -1.0], 0.15), ([-1.5, 0.5], 0.25)], &robot, false);
+        let d = detect(&scan, &robot, &TrackerConfig::default());
+        assert_eq!(d.len(), 2, "{d:?}");
+        for (c, r) in [([2.0, -1.0], 0.15), ([-1.5, 0.5], 0.25)] {
+            let m = d.iter().find(|d| (d.center[0] - c[0]).hypot(d.center[1] - c[1]) < 0.1);
+            let m = m.unwrap_or_else(|| panic!("no detection near {c:?}: {d:?}"));
+            assert!((m.radius - r).abs() < 0.08, "radius {} for {r}", m.radius);
+        }
+    }
+
+    #[test]
+    fn a_walker_into_the_blind_spot_stays_tracked_by_radar() {
+        let mut tr = Tracker::new(TrackerConfig::default());
+        let robot = Pose2D::default();
+        let cov = Coverage { blind_start: 0.0, blind_width: std::f64::consts::FRAC_PI_2, lidar_max_m: 12.0 };
+        // Radar at the robot centre looking at 45° with a 65° cone.
+        let radar = Pose2D { x: 0.0, y: 0.0, yaw: std::f64::consts::FRAC_PI_4 };
+        let fov = 65f64.to_radians();
+        // The person walks from (1.5, -0.8) up to (1.5, 1.0) at 0.3 m/s: visible first
+        // (bearing < 0), then inside the blanked quadrant.
+        let r = 0.2;
+        let mut errs = Vec::new();
+        for k in 0..60 {
+            let t = k as f64 * 0.1;
+            let p = [1.5, -0.8 + 0.3 * t];
+            tr.predict(t);
+            if k % 2 == 0 {
+                let scan = scan_of(&[(p, r)], &robot, true);
+                tr.update_lidar(&detect(&scan, &robot, &tr.cfg.clone()), &robot);
+            }
+            let range = ((p[0] - radar.x).hypot(p[1] - radar.y)) - r;
+            let bearing = (p[1] - radar.y).atan2(p[0] - radar.x) - radar.yaw;
+            if bearing.abs() < fov / 2.0 {
+                tr.update_radar(&[range], &radar, fov);
+            }
+            tr.prune(&robot, &cov);
+            let truth = p[0].hypot(p[1]) - r;
+            if t > 3.0 {
+                errs.push((tr.min_range(&robot) - truth).abs());
+            }
+        }
+        assert_eq!(tr.tracks.iter().filter(|t| t.confirmed()).count(), 1, "{:?}", tr.tracks);
+        let t = &tr.tracks[0];
+        assert_eq!(t.last_sensor, SensorKind::Radar);
+        let mean = errs.iter().sum::<f64>() / errs.len() as f64;
+        assert!(mean < 0.05, "blind-spot range error {mean:.3} m");
+        assert!((t.x[3] - 0.3).abs() < 0.15, "vy {} for a 0.3 m/s walk", t.x[3]);
+    }
+
+    #[test]
+    fn unseen_tracks_die() {
+        let mut tr = Tracker::new(TrackerConfig::default());
+        let robot = Pose2D::default();
+        let cov = Coverage { blind_start: 0.0, blind_width: 0.0, lidar_max_m: 12.0 };
+        let scan = scan_of(&[([-2.0, 0.0], 0.2)], &robot, false);
+        for k in 0..3 {
+            tr.predict(k as f64 * 0.1);
+            tr.update_lidar(&detect(&scan, &robot, &tr.cfg.clone()), &robot);
+        }
+        assert_eq!(tr.tracks.len(), 1);
+        tr.predict(2.5);
+        tr.prune(&robot, &cov);
+        assert!(tr.tracks.is_empty(), "gone after the coast time");
+    }
+}
