@@ -14,8 +14,8 @@ fn scenario(name: &str) -> String {
     format!("{}/../config/scenarios/{name}.toml", env!("CARGO_MANIFEST_DIR"))
 }
 
-/// The simulator, the real drivers, watchdog and base, an EKF (real or stand-in) and a
-/// stand-in NMPC driving straight at `v`.
+/// The simulator, the three real drivers, watchdog and base, an EKF (real or stand-in) and
+/// a stand-in NMPC driving straight at `v`.
 struct Loop {
     d: TestDomain,
     children: Vec<safenav_tests::harness::Child>,
@@ -29,20 +29,16 @@ impl Loop {
         let links_s = links.to_str().unwrap().to_owned();
         let sim = d.spawn(&bin("safenav-sim"), &["--scenario", &scenario(scenario_name), "--links", &links_s]);
         let mut children = vec![sim];
-        assert!(wait_until(Duration::from_secs(10), || links.join("rplidar").exists() && links.join("bno055").exists()));
-        children.push(d.spawn(&bin("safenav-rplidar"), &["--device", &format!("{links_s}/rplidar")]));
-        children.push(d.spawn(&bin("safenav-bno055"), &["--device", &format!("{links_s}/bno055")]));
-        // No radar driver in these tests: neither the watchdog nor the EKF waits for one.
-        let wd_cfg = d.dir().join("watchdog.toml");
-        let wd_text = "[sensors]\nradar_max_age_ms = 0\n[processes]\nwatch = [\"nmpc\", \"ekf\", \"imu\", \"lidar\"]\n";
-        std::fs::write(&wd_cfg, wd_text).unwrap();
-        children.push(d.spawn(&bin("safenav-watchdog"), &["--config", wd_cfg.to_str().unwrap()]));
+        let devices = ["rplidar", "bno055", "a121"];
+        assert!(wait_until(Duration::from_secs(10), || devices.iter().all(|n| links.join(n).exists())));
+        for (name, driver) in devices.iter().zip(["safenav-rplidar", "safenav-bno055", "safenav-a121"]) {
+            children.push(d.spawn(&bin(driver), &["--device", &format!("{links_s}/{name}")]));
+        }
+        children.push(d.spawn(&bin("safenav-watchdog"), &[]));
         children.push(d.spawn(&bin("safenav-base"), &[]));
         let standin = bin("standin");
         if real_ekf {
-            let ekf_cfg = d.dir().join("ekf.toml");
-            std::fs::write(&ekf_cfg, "radar_max_age_ms = 0\n").unwrap();
-            children.push(d.spawn(&bin("safenav-ekf"), &["--config", ekf_cfg.to_str().unwrap()]));
+            children.push(d.spawn(&bin("safenav-ekf"), &[]));
         } else {
             children.push(d.spawn(&standin, &["--name", "ekf", "publish", "--topic", "state", "--rate", "10"]));
         }

@@ -15,6 +15,7 @@ use std::time::Instant;
 pub enum Device {
     Rplidar,
     Bno055,
+    A121,
 }
 
 pub fn run(
@@ -42,6 +43,14 @@ pub fn run(
             let mut snapshots = Snapshots::new(&world);
             let mut reading = |t: f64, dt: f64| model.measure(snapshots.at(t), dt, &mut rng);
             bno055::run(link, bno055::Bno055Config::default(), faults, &clock, &mut reading, &stop)?;
+        }
+        Device::A121 => {
+            use safenav_sim::emulator::a121;
+            // The sensor itself sees beyond the driver's 3 m window (9.6 m at 15.6 MHz PRF).
+            let model = safenav_sim::radar::RadarModel { range_max_m: 7.0, ..Default::default() };
+            let mut snapshots = Snapshots::new(&world);
+            let mut targets = |t: f64| model.measure(snapshots.at(t), &mut rng);
+            a121::run(link, a121::A121Config::default(), faults, &clock, &mut targets, &stop)?;
         }
     }
     Ok(exit::OK)

@@ -8,8 +8,11 @@
 //! unavailable.
 
 mod emulate;
+mod evaluate;
 mod json;
 mod latency;
+mod nmpc_config;
+mod run;
 mod tap;
 
 use clap::{Parser, Subcommand};
@@ -65,9 +68,13 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Run the whole stack on the simulator (each part its own process, supervised) until
+    /// the goal is reached or the scenario's time is up, and write the run folder with
+    /// report.json and report.md.
+    Run(run::RunArgs),
     /// Run one device emulator on a pseudo-terminal and make LINK a symlink to it, serving
     /// the default world (robot standing in a 6 m room, a box, a person pacing front-left).
-    /// Devices: rplidar (A1), bno055 (UART mode).
+    /// Devices: rplidar (A1), bno055 (UART mode), a121 (exploration server).
     Emulate {
         #[arg(value_enum)]
         device: emulate::Device,
@@ -105,6 +112,7 @@ fn run(cli: Cli) -> Result<i32, Box<dyn std::error::Error>> {
         Command::Topics { window, json } => topics(&ipc, &shutdown, window, json),
         Command::Echo { topic, count, timeout, json } => echo(&ipc, &shutdown, &topic, count, timeout, json),
         Command::Latency { duration, json } => latency::run(&ipc, &shutdown, duration, json),
+        Command::Run(args) => run::run(&args, &shutdown),
         Command::Emulate { device, link, faults, seed } => emulate::run(device, &link, &faults, seed, &shutdown),
     }
 }

@@ -6,6 +6,7 @@
 //!   protocols, so that the same driver binaries run here as on the robot.
 
 pub mod emulator;
+pub mod radar;
 pub mod robot;
 pub mod scenario;
 pub mod sensors;

@@ -2,7 +2,7 @@
 //!
 //! Loads a scenario, integrates the robot from the wheel speeds the base applies
 //! (`safenav/base/applied`) at 200 Hz with actuator lag and slip, serves the emulated
-//! devices on ptys in `--links` (`rplidar`, `bno055`), where the unmodified drivers connect,
+//! devices on ptys in `--links` (`rplidar`, `bno055`, `a121`), where the unmodified drivers connect,
 //! and publishes ground truth on `safenav/sim/truth` at 50 Hz (for evaluation only).
 //!
 //! Exit codes: 0 on SIGTERM/SIGINT or at the end of the scenario, 69 when iceoryx2 or a pty
@@ -16,7 +16,8 @@ use safenav_runtime::config;
 use safenav_runtime::exit;
 use safenav_runtime::ipc::{IpcError, Publisher};
 use safenav_runtime::service::{CommonArgs, Exit, Runtime};
-use safenav_sim::emulator::{Fault, bno055, rplidar};
+use safenav_sim::emulator::{Fault, a121, bno055, rplidar};
+use safenav_sim::radar::RadarModel;
 use safenav_sim::robot::Robot;
 use safenav_sim::scenario::Scenario;
 use safenav_sim::sensors::{ImuModel, LidarModel, Snapshot};
@@ -33,7 +34,7 @@ struct Args {
     /// Scenario file (config/scenarios/*.toml).
     #[arg(long)]
     scenario: PathBuf,
-    /// Folder for the devices' pty links (rplidar, bno055).
+    /// Folder for the devices' pty links (rplidar, bno055, a121).
     #[arg(long)]
     links: PathBuf,
     /// A device fault DEVICE:KIND@T[+D], repeatable, e.g. rplidar:unplug@20+3.
@@ -77,8 +78,8 @@ fn parse_faults(specs: &[String]) -> Result<Vec<(String, Fault)>, String> {
         .map(|s| {
             let (device, fault) =
                 s.split_once(':').ok_or_else(|| format!("fault {s:?}: expected DEVICE:KIND@T[+D]"))?;
-            if !["rplidar", "bno055"].contains(&device) {
-                return Err(format!("fault {s:?}: unknown device {device:?} (rplidar, bno055)"));
+            if !["rplidar", "bno055", "a121"].contains(&device) {
+                return Err(format!("fault {s:?}: unknown device {device:?} (rplidar, bno055, a121)"));
             }
             Ok((device.to_owned(), fault.parse()?))
         })
@@ -142,6 +143,26 @@ fn run(rt: &mut Runtime, sc: &Scenario, links: &std::path::Path, faults: &[(Stri
                     bno055::run(&link, bno055::Bno055Config::default(), &faults, &clock, &mut reading, &stopped)
                 })
                 .map_err(|e| io_err("starting the bno055 emulator", e))?,
+        );
+    }
+
+    {
+        let (snap, stop, link, faults) =
+            (snapshot.clone(), stop.clone(), links.join("a121"), for_device(faults, "a121"));
+        let seed = sc.seed;
+        threads.push(
+            std::thread::Builder::new()
+                .name("emu-a121".into())
+                .spawn(move || {
+                    // The sensor sees beyond the driver's window (9.6 m unambiguous at 15.6 MHz).
+                    let model = RadarModel { range_max_m: 7.0, ..RadarModel::default() };
+                    let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0xa121);
+                    let mut targets = |_t: f64| model.measure(&snap.read().expect("snapshot lock"), &mut rng);
+                    let clock = move || start.elapsed().as_secs_f64();
+                    let stopped = || stop.load(Ordering::Relaxed);
+                    a121::run(&link, a121::A121Config::default(), &faults, &clock, &mut targets, &stopped)
+                })
+                .map_err(|e| io_err("starting the a121 emulator", e))?,
         );
     }
 

@@ -1,6 +1,7 @@
 //! Device emulators: each is a pseudo-terminal whose far end behaves like the device on its
 //! UART, paced at the real baud rate (a pty ignores the baud rate), with fault knobs.
 
+pub mod a121;
 pub mod bno055;
 pub mod rplidar;
 

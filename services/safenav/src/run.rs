@@ -1,0 +1,489 @@
+//! `safenav run`: the whole stack on the simulator, each part its own process, supervised
+//! the way systemd would (restart on crash, ordered shutdown on Ctrl-C / SIGTERM, no orphan
+//! left behind), until the goal is reached or the scenario's time is up; then the report.
+
+use crate::evaluate::{self, ErrorStats, Percentiles};
+use ipc_types::{
+    ControlCommand, GroundTruth, Health, LidarScan, Producer, SafetyMode, SafetyState, StateEstimate, stale,
+};
+use safenav_runtime::exit;
+use safenav_runtime::ipc::{Domain, Ipc};
+use safenav_runtime::shutdown::Shutdown;
+use safenav_sim::scenario::Scenario;
+use serde_json::json;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunArgs {
+    /// Scenario name (config/scenarios/NAME.toml) or path of a scenario file.
+    #[arg(long, default_value = "experiment")]
+    pub scenario: String,
+    /// Run folder (default: runs/SCENARIO-UNIXTIME).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// No progress line.
+    #[arg(long)]
+    pub headless: bool,
+    /// Print report.json to stdout at the end.
+    #[arg(long)]
+    pub json: bool,
+    /// Stop after this many seconds (default: the scenario's duration).
+    #[arg(long)]
+    pub timeout: Option<f64>,
+}
+
+/// One supervised process.
+struct Supervised {
+    name: &'static str,
+    program: PathBuf,
+    args: Vec<String>,
+    child: Option<Child>,
+    restarts: u32,
+    log: PathBuf,
+}
+
+impl Supervised {
+    fn spawn(&mut self, domain: &str) -> std::io::Result<()> {
+        let log = File::options().create(true).append(true).open(&self.log)?;
+        let child = Command::new(&self.program)
+            .args(&self.args)
+            .env(Domain::ENV, domain)
+            .env("SAFENAV_LOG", std::env::var("SAFENAV_LOG").unwrap_or_else(|_| "info".into()))
+            .env_remove("NOTIFY_SOCKET")
+            .stdin(Stdio::null())
+            .stdout(log.try_clone()?)
+            .stderr(log)
+            .spawn()?;
+        self.child = Some(child);
+        Ok(())
+    }
+
+    fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(|c| c.id())
+    }
+}
+
+/// The binaries live next to this one (target/release or the install prefix).
+fn sibling(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().unwrap_or_else(|_| PathBuf::from(name));
+    exe.parent().map_or_else(|| PathBuf::from(name), |d| d.join(name))
+}
+
+fn find_scenario(spec: &str) -> Result<PathBuf, String> {
+    let direct = PathBuf::from(spec);
+    if direct.is_file() {
+        return Ok(direct);
+    }
+    let file = format!("{spec}.toml");
+    let mut candidates =
+        vec![PathBuf::from("config/scenarios").join(&file), PathBuf::from("/etc/safenav/scenarios").join(&file)];
+    if let Ok(exe) = std::env::current_exe() {
+        // target/<profile>/safenav → the repository's config/.
+        if let Some(root) = exe.parent().and_then(Path::parent).and_then(Path::parent) {
+            candidates.push(root.join("config/scenarios").join(&file));
+        }
+    }
+    candidates.into_iter().find(|p| p.is_file()).ok_or_else(|| {
+        format!("no scenario {spec:?}: not a file, and not in config/scenarios or /etc/safenav/scenarios")
+    })
+}
+
+/// What the observer recorded, one entry per message.
+#[derive(Default)]
+struct Record {
+    truth: Vec<GroundTruth>,
+    states: Vec<StateEstimate>,
+    commands: Vec<ControlCommand>,
+    safety: Vec<SafetyState>,
+    lidar_min: Vec<(u64, f64)>,
+    health: Vec<Health>,
+}
+
+pub fn run(args: &RunArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::error::Error>> {
+    let scenario_path = match find_scenario(&args.scenario) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("safenav: {e}");
+            return Ok(exit::CONFIG);
+        }
+    };
+    let scenario: Scenario = match safenav_runtime::config::load(Some(&scenario_path)) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("safenav: {e}");
+            return Ok(exit::CONFIG);
+        }
+    };
+    let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/{}-{stamp}", scenario.name)));
+    let (logs, cfg_dir, dev) = (out.join("logs"), out.join("config"), out.join("dev"));
+    for d in [&logs, &cfg_dir, &dev] {
+        std::fs::create_dir_all(d)?;
+    }
+    let domain_name = format!("run{}", std::process::id());
+    let domain = Domain::new(&domain_name)?;
+    let configs = write_configs(&scenario, &cfg_dir)?;
+    let s = |v: &str| v.to_string();
+    let dev_s = dev.to_string_lossy().into_owned();
+    let spec = |name: &'static str, bin: &str, args: Vec<String>| Supervised {
+        name,
+        program: sibling(bin),
+        args,
+        child: None,
+        restarts: 0,
+        log: logs.join(format!("{name}.log")),
+    };
+    // Start order: the simulator (devices), drivers, estimator, controller, safety.
+    let mut procs = vec![spec(
+        "sim",
+        "safenav-sim",
+        vec![s("--scenario"), scenario_path.to_string_lossy().into_owned(), s("--links"), dev_s.clone()],
+    )];
+    procs[0].spawn(&domain_name)?;
+    let start = Instant::now();
+    while !["rplidar", "bno055", "a121"].iter().all(|d| dev.join(d).exists()) {
+        if start.elapsed() > Duration::from_secs(10) {
+            return Err(
+                format!("the simulator did not create its devices; see {}", logs.join("sim.log").display()).into()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    procs.push(spec("lidar", "safenav-rplidar", vec![s("--device"), format!("{dev_s}/rplidar")]));
+    procs.push(spec("imu", "safenav-bno055", vec![s("--device"), format!("{dev_s}/bno055")]));
+    procs.push(spec("radar", "safenav-a121", vec![s("--device"), format!("{dev_s}/a121")]));
+    procs.push(spec("ekf", "safenav-ekf", vec![s("--config"), configs.ekf]));
+    procs.push(spec("nmpc", "safenav-nmpc", vec![s("--config"), configs.nmpc]));
+    procs.push(spec("watchdog", "safenav-watchdog", vec![]));
+    procs.push(spec("base", "safenav-base", vec![]));
+    for p in procs.iter_mut().skip(1) {
+        p.spawn(&domain_name)?;
+    }
+    let ipc = Ipc::open("safenav-run", &domain)?;
+    let mut rec = Record::default();
+    let outcome = supervise(&ipc, &scenario, args, shutdown, &mut procs, &domain_name, &mut rec);
+    let cpu = resources(&procs);
+    stop_all(&mut procs);
+    let outcome = outcome?;
+    let report = build_report(&scenario, &rec, &outcome, &procs, &cpu);
+    std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&report)?)?;
+    std::fs::write(out.join("report.md"), report_markdown(&report))?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!("{}", report_markdown(&report));
+        println!("run folder: {}", out.display());
+    }
+    // Ctrl-C is the user's choice, not a failure; a run that missed its goal is.
+    Ok(if outcome.interrupted || outcome.reached { exit::OK } else { exit::FAILURE })
+}
+
+struct Configs {
+    ekf: String,
+    nmpc: String,
+}
+
+/// Per-run service configs: start pose and goal come from the scenario.
+fn write_configs(sc: &Scenario, dir: &Path) -> std::io::Result<Configs> {
+    let [x, y, yaw] = sc.robot.start;
+    let ekf = dir.join("ekf.toml");
+    std::fs::write(&ekf, format!("start = [{x:?}, {y:?}, {yaw:?}]\n"))?;
+    let nmpc = dir.join("nmpc.toml");
+    std::fs::write(&nmpc, crate::nmpc_config::for_scenario(sc))?;
+    let p = |p: PathBuf| p.to_string_lossy().into_owned();
+    Ok(Configs { ekf: p(ekf), nmpc: p(nmpc) })
+}
+
+struct Outcome {
+    reached: bool,
+    time_to_goal_s: Option<f64>,
+    interrupted: bool,
+    duration_s: f64,
+}
+
+fn supervise(
+    ipc: &Ipc,
+    sc: &Scenario,
+    args: &RunArgs,
+    shutdown: &Shutdown,
+    procs: &mut [Supervised],
+    domain: &str,
+    rec: &mut Record,
+) -> Result<Outcome, Box<dyn std::error::Error>> {
+    let truth = ipc.subscriber::<GroundTruth>()?;
+    let states = ipc.subscriber::<StateEstimate>()?;
+    let commands = ipc.subscriber::<ControlCommand>()?;
+    let safety = ipc.subscriber::<SafetyState>()?;
+    let lidar = ipc.subscriber::<LidarScan>()?;
+    let health = ipc.subscriber::<Health>()?;
+    let limit = args.timeout.unwrap_or(sc.duration_s);
+    let goal = sc.goal.waypoints.last().copied().unwrap_or([sc.robot.start[0], sc.robot.start[1]]);
+    let start = Instant::now();
+    let mut last_progress = Instant::now();
+    loop {
+        let _ = truth.receive_each(|m| rec.truth.push(*m));
+        let _ = states.receive_each(|m| rec.states.push(*m));
+        let _ = commands.receive_each(|m| rec.commands.push(*m));
+        let _ = safety.receive_each(|m| rec.safety.push(*m));
+        let _ = health.receive_each(|m| rec.health.push(*m));
+        let _ = lidar.receive_each(|m| {
+            let min = m.points().iter().map(|p| p.range_m as f64).fold(f64::INFINITY, f64::min);
+            rec.lidar_min.push((m.header.source_stamp_ns, min));
+        });
+        // Restart what crashed, as systemd's Restart=always would.
+        for p in procs.iter_mut() {
+            if let Some(c) = p.child.as_mut()
+                && let Ok(Some(status)) = c.try_wait()
+            {
+                tracing::warn!(service = p.name, %status, "exited; restarting");
+                p.restarts += 1;
+                std::thread::sleep(Duration::from_millis(200));
+                p.spawn(domain)?;
+            }
+        }
+        let elapsed = start.elapsed().as_secs_f64();
+        let here = rec.truth.last();
+        let at_goal = here.is_some_and(|t| {
+            (t.pose.x - goal[0]).hypot(t.pose.y - goal[1]) < sc.goal.tolerance_m && t.speed_mps.abs() < 0.02
+        });
+        if !args.headless && last_progress.elapsed() > Duration::from_millis(500) {
+            last_progress = Instant::now();
+            let (x, y, v) = here.map_or((0.0, 0.0, 0.0), |t| (t.pose.x, t.pose.y, t.speed_mps));
+            let mode = rec.safety.last().and_then(|s| SafetyMode::from_u32(s.mode)).map_or("-", |m| m.as_str());
+            eprint!(
+                "\r{} {elapsed:>5.1}/{limit:.0} s  robot ({x:>5.2}, {y:>5.2}) {v:>4.2} m/s  {mode:<8}  goal {:>4.2} m   ",
+                sc.name,
+                here.map_or(f64::NAN, |t| (t.pose.x - goal[0]).hypot(t.pose.y - goal[1]))
+            );
+        }
+        if at_goal || elapsed > limit || shutdown.requested().is_some() {
+            if !args.headless {
+                eprintln!();
+            }
+            let t0 = rec.truth.first().map_or(0.0, |t| t.sim_time_s);
+            return Ok(Outcome {
+                reached: at_goal,
+                time_to_goal_s: if at_goal { here.map(|t| t.sim_time_s - t0) } else { None },
+                interrupted: shutdown.requested().is_some(),
+                duration_s: elapsed,
+            });
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// CPU (% of one core, since start) and resident memory (MB) per service, from /proc.
+fn resources(procs: &[Supervised]) -> Vec<(&'static str, f64, f64)> {
+    let tick = 100.0; // USER_HZ on Linux
+    procs
+        .iter()
+        .filter_map(|p| {
+            let pid = p.pid()?;
+            let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+            let rest = &stat[stat.rfind(')')? + 2..];
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            let cpu_s = (f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?) / tick;
+            let started_ticks: f64 = f.get(19)?.parse().ok()?;
+            let uptime: f64 = std::fs::read_to_string("/proc/uptime").ok()?.split_whitespace().next()?.parse().ok()?;
+            let alive_s = (uptime - started_ticks / tick).max(1e-3);
+            let rss_kb: f64 = std::fs::read_to_string(format!("/proc/{pid}/status"))
+                .ok()?
+                .lines()
+                .find(|l| l.starts_with("VmRSS:"))?
+                .split_whitespace()
+                .nth(1)?
+                .parse()
+                .ok()?;
+            Some((p.name, 100.0 * cpu_s / alive_s, rss_kb / 1024.0))
+        })
+        .collect()
+}
+
+/// SIGTERM in reverse start order, then SIGKILL what is left after 2 s.
+fn stop_all(procs: &mut [Supervised]) {
+    for p in procs.iter().rev() {
+        if let Some(pid) = p.pid() {
+            // SAFETY: kill(2) on our own child.
+            unsafe {
+                libc::kill(pid as i32, libc::SIGTERM);
+            }
+        }
+    }
+    let deadline = Instant::now() + Duration::from_secs(2);
+    for p in procs.iter_mut().rev() {
+        if let Some(mut c) = p.child.take() {
+            while Instant::now() < deadline && matches!(c.try_wait(), Ok(None)) {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn nearest_truth(truth: &[GroundTruth], stamp: u64) -> Option<&GroundTruth> {
+    let i = truth.partition_point(|t| t.header.stamp_ns < stamp);
+    [i.checked_sub(1), Some(i)]
+        .into_iter()
+        .flatten()
+        .filter_map(|i| truth.get(i))
+        .min_by_key(|t| t.header.stamp_ns.abs_diff(stamp))
+        .filter(|t| t.header.stamp_ns.abs_diff(stamp) < 20_000_000)
+}
+
+fn build_report(
+    sc: &Scenario,
+    rec: &Record,
+    outcome: &Outcome,
+    procs: &[Supervised],
+    cpu: &[(&'static str, f64, f64)],
+) -> serde_json::Value {
+    let reference: Vec<[f64; 2]> =
+        std::iter::once([sc.robot.start[0], sc.robot.start[1]]).chain(sc.goal.waypoints.iter().copied()).collect();
+    let driven: Vec<[f64; 2]> = rec.truth.iter().map(|t| [t.pose.x, t.pose.y]).collect();
+    let clearance: Vec<f64> = rec.truth.iter().map(|t| t.min_range_m).collect();
+    let d_safe = 0.5;
+    let mut circles: Vec<([f64; 2], f64)> = Vec::new();
+    for o in &sc.obstacles {
+        let r = match o.shape {
+            safenav_sim::scenario::ShapeKind::Circle => o.radius_m,
+            safenav_sim::scenario::ShapeKind::Box => o.size[0].hypot(o.size[1]) / 2.0,
+        };
+        circles.push((o.center, r));
+    }
+    // People where they stand when passed: the end of their walk.
+    for p in &sc.people {
+        circles.push((*p.path.last().expect("validated non-empty"), p.radius_m));
+    }
+    let n = 2001;
+    let path = evaluate::error_stats(&evaluate::path_error(&reference, &driven, n));
+    let floor = evaluate::error_stats(&evaluate::path_error_floor(&reference, &circles, d_safe, n));
+    let (mut pos, mut vel, mut blind_ekf, mut blind_lidar) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for s in rec.states.iter().filter(|s| s.stale & stale::ESTIMATE == 0) {
+        if let Some(t) = nearest_truth(&rec.truth, s.header.stamp_ns) {
+            pos.push((s.pose.x - t.pose.x).hypot(s.pose.y - t.pose.y));
+            vel.push((s.speed_mps - t.speed_mps).abs());
+            let in_blind = t.min_range_bearing_rad < std::f64::consts::FRAC_PI_2 && t.min_range_m.is_finite();
+            if in_blind && s.min_range_m.is_finite() {
+                blind_ekf.push((s.min_range_m - t.min_range_m).abs());
+            }
+        }
+    }
+    for &(stamp, lidar_min) in &rec.lidar_min {
+        if let Some(t) = nearest_truth(&rec.truth, stamp)
+            && t.min_range_bearing_rad < std::f64::consts::FRAC_PI_2
+            && t.min_range_m.is_finite()
+            && lidar_min.is_finite()
+        {
+            // The LiDAR's minimum is to any surface (walls too) and from its centre: the
+            // paper's comparison of what each source reports as "the nearest thing".
+            blind_lidar.push((lidar_min - t.min_range_m).abs());
+        }
+    }
+    let stats = |v: &[f64]| evaluate::error_stats(v).map(|e: ErrorStats| json!({"mean": e.mean, "sd": e.sd}));
+    let solve_ms: Vec<f64> = rec.commands.iter().map(|c| c.solve_time_us as f64 / 1000.0).collect();
+    let e2e_us: Vec<f64> =
+        rec.commands.iter().map(|c| c.header.stamp_ns.saturating_sub(c.header.source_stamp_ns) as f64 / 1e3).collect();
+    let hop_us: Vec<f64> = rec
+        .commands
+        .iter()
+        .filter(|c| c.header.trigger_stamp_ns != 0)
+        .map(|c| c.header.stamp_ns.saturating_sub(c.header.trigger_stamp_ns) as f64 / 1e3)
+        .collect();
+    let ekf_hop: Vec<f64> = rec
+        .states
+        .iter()
+        .filter(|s| s.header.trigger_stamp_ns != 0)
+        .map(|s| s.header.stamp_ns.saturating_sub(s.header.trigger_stamp_ns) as f64 / 1e3)
+        .collect();
+    let pct =
+        |v: &[f64]| evaluate::percentiles(v).map(|p: Percentiles| json!({"p50": p.p50, "p99": p.p99, "max": p.max}));
+    let watchdog = rec.health.iter().rev().find(|h| h.service == Producer::Watchdog.code());
+    let halts = rec
+        .safety
+        .windows(2)
+        .filter(|w| w[1].mode == SafetyMode::Halted.code() && w[0].mode != SafetyMode::Halted.code())
+        .count();
+    json!({
+        "scenario": sc.name,
+        "reached_goal": outcome.reached,
+        "time_to_goal_s": outcome.time_to_goal_s,
+        "duration_s": outcome.duration_s,
+        "interrupted": outcome.interrupted,
+        "collisions": evaluate::collisions(&clearance, sc.robot.radius_m),
+        "min_clearance_m": clearance.iter().copied().fold(f64::INFINITY, f64::min),
+        "path_error_m": path.map(|e| json!({"mean": e.mean, "max": e.max, "rmse": e.rmse, "sd": e.sd})),
+        "path_error_floor_m": floor.map(|e| json!({"mean": e.mean, "rmse": e.rmse})),
+        "halts": halts,
+        "estimation": {
+            "position_error_m": stats(&pos),
+            "imu_only_position_error_m": null,
+            "velocity_error_mps": stats(&vel),
+            "blind_spot_range_error_m": {"ekf": stats(&blind_ekf), "lidar": stats(&blind_lidar)},
+        },
+        "latency_us": {
+            "ekf_hop": pct(&ekf_hop),
+            "nmpc_hop": pct(&hop_us),
+            "source_to_command": pct(&e2e_us),
+        },
+        "nmpc_solve_ms": pct(&solve_ms),
+        "deadline_misses": watchdog.map(|h| h.counters[2]),
+        "watchdog_stops": watchdog.map(|h| h.counters[0]),
+        "faults": [],
+        "restarts": procs.iter().map(|p| (p.name, p.restarts)).collect::<std::collections::BTreeMap<_, _>>(),
+        "cpu_percent": cpu.iter().map(|(n, c, _)| (*n, *c)).collect::<std::collections::BTreeMap<_, _>>(),
+        "rss_mb": cpu.iter().map(|(n, _, r)| (*n, *r)).collect::<std::collections::BTreeMap<_, _>>(),
+    })
+}
+
+fn report_markdown(r: &serde_json::Value) -> String {
+    let f = |v: &serde_json::Value| v.as_f64().map_or("–".to_string(), |x| format!("{x:.3}"));
+    let mut s = String::new();
+    s += &format!("# safenav run: {}\n\n", r["scenario"].as_str().unwrap_or("?"));
+    s += &format!(
+        "goal reached: **{}** in {} s · collisions {} · min clearance {} m (d_safe 0.5) · halts {}\n\n",
+        r["reached_goal"],
+        f(&r["time_to_goal_s"]),
+        r["collisions"],
+        f(&r["min_clearance_m"]),
+        r["halts"]
+    );
+    s += "| figure | safenav | floor | paper |\n|---|---|---|---|\n";
+    s += &format!(
+        "| path error mean / max / RMSE (m) | {} / {} / {} | {} / – / {} | sim 0.50 / 1.02 / 0.62, exp 0.35 / 0.75 / 0.40 |\n",
+        f(&r["path_error_m"]["mean"]),
+        f(&r["path_error_m"]["max"]),
+        f(&r["path_error_m"]["rmse"]),
+        f(&r["path_error_floor_m"]["mean"]),
+        f(&r["path_error_floor_m"]["rmse"]),
+    );
+    let e = &r["estimation"];
+    s += &format!(
+        "| position error mean / SD (m) | {} / {} | | EKF 0.367 / 0.434, IMU only 6.4 / 5.13 |\n",
+        f(&e["position_error_m"]["mean"]),
+        f(&e["position_error_m"]["sd"])
+    );
+    s += &format!("| speed error mean (m/s) | {} | | 0.038 |\n", f(&e["velocity_error_mps"]["mean"]));
+    s += &format!(
+        "| blind-spot range error mean / SD (m) | EKF {} / {}, LiDAR {} / {} | | EKF 0.25 / 0.11, LiDAR 0.435 / 0.177 |\n",
+        f(&e["blind_spot_range_error_m"]["ekf"]["mean"]),
+        f(&e["blind_spot_range_error_m"]["ekf"]["sd"]),
+        f(&e["blind_spot_range_error_m"]["lidar"]["mean"]),
+        f(&e["blind_spot_range_error_m"]["lidar"]["sd"])
+    );
+    s += &format!(
+        "| NMPC solve p50 / p99 (ms) | {} / {} | | 40–55 (CasADi + Ipopt, Pi 4) |\n",
+        f(&r["nmpc_solve_ms"]["p50"]),
+        f(&r["nmpc_solve_ms"]["p99"])
+    );
+    s += &format!(
+        "| sensor → command p50 / p99 (µs) | {} / {} | | loop 10 Hz |\n",
+        f(&r["latency_us"]["source_to_command"]["p50"]),
+        f(&r["latency_us"]["source_to_command"]["p99"])
+    );
+    s += &format!("\nwatchdog stops {} · deadline misses {}\n", r["watchdog_stops"], r["deadline_misses"]);
+    s
+}
