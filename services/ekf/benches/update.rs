@@ -41,7 +41,8 @@ fn main() {
         f.update_yaw(black_box(0.0));
         imu.push(t0.elapsed().as_secs_f64() * 1e6);
     }
-    let obstacles = [([1.0, 0.2], 0.1), ([2.0, -0.5], 0.1), ([-1.0, 1.0], 0.2), ([0.5, -1.5], 0.25), ([-2.0, -1.0], 0.15)];
+    let obstacles =
+        [([1.0, 0.2], 0.1), ([2.0, -0.5], 0.1), ([-1.0, 1.0], 0.2), ([0.5, -1.5], 0.25), ([-2.0, -1.0], 0.15)];
     let s = scan(&obstacles);
     let mut tr = Tracker::new(TrackerConfig::default());
     let robot = Pose2D::default();
@@ -58,6 +59,19 @@ fn main() {
     let a = Summary::of(&mut imu).unwrap();
     let b = Summary::of(&mut lidar).unwrap();
     println!("EKF update cost (µs): p50 / p99 / max");
-    println!("per IMU sample       {:>7.2} {:>7.2} {:>7.2}   goal ≤ 10 µs: {}", a.p50, a.p99, a.max, if a.p50 <= 10.0 { "met" } else { "NOT met" });
-    println!("per 720-point scan   {:>7.2} {:>7.2} {:>7.2}   goal ≤ 200 µs: {} ({} tracks)", b.p50, b.p99, b.max, if b.p50 <= 200.0 { "met" } else { "NOT met" }, tr.tracks.len());
+    println!(
+        "per IMU sample       {:>7.2} {:>7.2} {:>7.2}   goal ≤ 10 µs: {}",
+        a.p50,
+        a.p99,
+        a.max,
+        if a.p50 <= 10.0 { "met" } else { "NOT met" }
+    );
+    println!(
+        "per 720-point scan   {:>7.2} {:>7.2} {:>7.2}   goal ≤ 200 µs: {} ({} tracks)",
+        b.p50,
+        b.p99,
+        b.max,
+        if b.p50 <= 200.0 { "met" } else { "NOT met" },
+        tr.tracks.len()
+    );
 }

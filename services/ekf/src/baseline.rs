@@ -44,7 +44,11 @@ mod tests {
     fn integrates_a_constant_acceleration() {
         let mut d = ImuDeadReckoning::new([0.0, 0.0]);
         for k in 0..=100 {
-            let mut s = ImuSample { linear_accel_mps2: [0.1, 0.0, 0.0], orientation_wxyz: [1.0, 0.0, 0.0, 0.0], ..Default::default() };
+            let mut s = ImuSample {
+                linear_accel_mps2: [0.1, 0.0, 0.0],
+                orientation_wxyz: [1.0, 0.0, 0.0, 0.0],
+                ..Default::default()
+            };
             s.header.source_stamp_ns = k * 10_000_000;
             d.push(&s, std::f64::consts::FRAC_PI_2); // facing world +y
         }
