@@ -3,7 +3,7 @@
 //!
 //! `cargo build --release --workspace --bins && cargo bench -p safenav-tests --bench driver_cpu [-- --seconds N]`
 
-use ipc_types::{ImuSample, LidarScan};
+use ipc_types::{ImuSample, LidarScan, RadarDetections};
 use safenav_tests::rig::Rig;
 use std::time::{Duration, Instant};
 
@@ -58,4 +58,5 @@ fn main() {
         r.collect::<LidarScan>(s).len()
     });
     measure("bno055 100 Hz", "bno055", "safenav-bno055", None, secs, |r, s| r.collect::<ImuSample>(s).len());
+    measure("a121 20 Hz", "a121", "safenav-a121", None, secs, |r, s| r.collect::<RadarDetections>(s).len());
 }
