@@ -36,6 +36,26 @@ struct Cli {
 }
 
 #[derive(Subcommand, Debug)]
+enum NmpcCommand {
+    /// Solve one problem instance (JSON: N, x0, xr, ur, obstacles, constraint) and print the
+    /// solution: status, objective, X, U, iterations, solve_time_ms. By default the paper's
+    /// formulation exactly as written (φ for every obstacle at every distance; state and
+    /// obstacle terms over k = 1..N, control terms over k = 0..N−1), and that objective is
+    /// reported; with --deployed the service's formulation (φ cut off, see config/nmpc.toml),
+    /// still reporting the literal objective of its answer.
+    Solve {
+        #[arg(long)]
+        instance: std::path::PathBuf,
+        /// Solve what the service runs instead of the literal formulation.
+        #[arg(long)]
+        deployed: bool,
+        /// Compact JSON (default: pretty).
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Subcommand, Debug)]
 enum Command {
     /// List every topic with its publishers, subscribers and observed rate.
     Topics {
@@ -72,6 +92,9 @@ enum Command {
     /// the goal is reached or the scenario's time is up, and write the run folder with
     /// report.json and report.md.
     Run(run::RunArgs),
+    /// NMPC tools.
+    #[command(subcommand)]
+    Nmpc(NmpcCommand),
     /// Run one device emulator on a pseudo-terminal and make LINK a symlink to it, serving
     /// the default world (robot standing in a 6 m room, a box, a person pacing front-left).
     /// Devices: rplidar (A1), bno055 (UART mode), a121 (exploration server).
@@ -113,6 +136,25 @@ fn run(cli: Cli) -> Result<i32, Box<dyn std::error::Error>> {
         Command::Echo { topic, count, timeout, json } => echo(&ipc, &shutdown, &topic, count, timeout, json),
         Command::Latency { duration, json } => latency::run(&ipc, &shutdown, duration, json),
         Command::Run(args) => run::run(&args, &shutdown),
+        Command::Nmpc(NmpcCommand::Solve { instance, deployed, json }) => {
+            let text = match std::fs::read_to_string(&instance) {
+                Ok(t) => t,
+                Err(e) => {
+                    eprintln!("safenav: {}: {e}", instance.display());
+                    return Ok(exit::USAGE);
+                }
+            };
+            match safenav_nmpc::solve_instance_json(&text, deployed) {
+                Ok(v) => {
+                    println!("{}", if json { v.to_string() } else { serde_json::to_string_pretty(&v)? });
+                    Ok(exit::OK)
+                }
+                Err(e) => {
+                    eprintln!("safenav: {}: {e}", instance.display());
+                    Ok(exit::CONFIG)
+                }
+            }
+        }
         Command::Emulate { device, link, faults, seed } => emulate::run(device, &link, &faults, seed, &shutdown),
     }
 }

@@ -233,11 +233,17 @@ fn supervise(
             let min = m.points().iter().map(|p| p.range_m as f64).fold(f64::INFINITY, f64::min);
             rec.lidar_min.push((m.header.source_stamp_ns, min));
         });
-        // Restart what crashed, as systemd's Restart=always would.
+        // Restart what crashed, as systemd's Restart=always would; the simulator ending
+        // cleanly means the scenario's time is up.
+        let mut scenario_over = false;
         for p in procs.iter_mut() {
             if let Some(c) = p.child.as_mut()
                 && let Ok(Some(status)) = c.try_wait()
             {
+                if p.name == "sim" && status.success() {
+                    scenario_over = true;
+                    continue;
+                }
                 tracing::warn!(service = p.name, %status, "exited; restarting");
                 p.restarts += 1;
                 std::thread::sleep(Duration::from_millis(200));
@@ -259,7 +265,7 @@ fn supervise(
                 here.map_or(f64::NAN, |t| (t.pose.x - goal[0]).hypot(t.pose.y - goal[1]))
             );
         }
-        if at_goal || elapsed > limit || shutdown.requested().is_some() {
+        if at_goal || scenario_over || elapsed > limit || shutdown.requested().is_some() {
             if !args.headless {
                 eprintln!();
             }

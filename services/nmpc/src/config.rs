@@ -1,0 +1,432 @@
+//! `NmpcConfig`: the TOML configuration (shipped as `config/nmpc.toml`), every key optional
+//! with the paper's values as defaults.
+
+use crate::planner::PlannerSettings;
+use crate::problem::{Bounds, ConstraintMode, Potential, SqpSettings, State, Weights};
+use safenav_runtime::config::{Config, Invalid, in_range, non_negative, positive};
+use serde::Deserialize;
+use std::time::Duration;
+
+/// The prediction model.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ModelConfig {
+    /// Euler step Δt (s).
+    pub dt_s: f64,
+    /// Horizon N (1..=40).
+    pub horizon: usize,
+    /// The robot's own radius (m), subtracted from every obstacle distance.
+    pub robot_radius_m: f64,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        Self { dt_s: 0.1, horizon: 20, robot_radius_m: 0.0 }
+    }
+}
+
+/// Which potential the deployed cost uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PotentialKind {
+    /// `φ` with a C¹ cutoff at `potential_cutoff_m` (the default).
+    Cutoff,
+    /// The paper's `φ` at every distance (parks the robot at the start: see the crate docs).
+    Literal,
+    /// No potential.
+    None,
+}
+
+/// The objective.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CostConfig {
+    /// Diagonal of A (x, y, θ).
+    pub state_weights: [f64; 3],
+    /// Diagonal of B (v, ω).
+    pub control_weights: [f64; 2],
+    /// λ, the weight of the potential.
+    pub lambda: f64,
+    pub potential: PotentialKind,
+    /// Obstacle distance (to the surface, m) beyond which the potential is zero.
+    pub potential_cutoff_m: f64,
+}
+
+impl Default for CostConfig {
+    fn default() -> Self {
+        Self {
+            state_weights: [1.0, 1.0, 0.1],
+            control_weights: [0.1, 0.5],
+            lambda: 60.0,
+            potential: PotentialKind::Cutoff,
+            potential_cutoff_m: 0.53,
+        }
+    }
+}
+
+/// The constraints.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ConstraintConfig {
+    /// Least distance to an obstacle's surface (m).
+    pub d_safe_m: f64,
+    pub x_min_m: f64,
+    pub x_max_m: f64,
+    pub y_min_m: f64,
+    pub y_max_m: f64,
+    /// `|v| ≤ v_max_mps`.
+    pub v_max_mps: f64,
+    /// `|ω| ≤ omega_max_radps`.
+    pub omega_max_radps: f64,
+}
+
+impl Default for ConstraintConfig {
+    fn default() -> Self {
+        let b = Bounds::default();
+        Self {
+            d_safe_m: 0.5,
+            x_min_m: b.x_min,
+            x_max_m: b.x_max,
+            y_min_m: b.y_min,
+            y_max_m: b.y_max,
+            v_max_mps: b.v_max,
+            omega_max_radps: b.omega_max,
+        }
+    }
+}
+
+/// Where to go.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReferenceConfig {
+    /// Speed along the path (m/s).
+    pub speed_mps: f64,
+    /// Goal pose `[x, y, θ]`.
+    pub goal: [f64; 3],
+    /// Points `[x, y]` between the start pose (the first estimate) and the goal.
+    pub waypoints: Vec<[f64; 2]>,
+    /// At the goal when the position is this close (m): the command is a stop.
+    pub goal_tolerance_m: f64,
+    /// Look-ahead (m) of the path follower that turns the planned path into the horizon's
+    /// reference trajectory ([`crate::reference::follow_line`]).
+    pub lookahead_m: f64,
+}
+
+impl Default for ReferenceConfig {
+    fn default() -> Self {
+        Self { speed_mps: 0.15, goal: [4.0, 0.0, 0.0], waypoints: Vec::new(), goal_tolerance_m: 0.05, lookahead_m: 0.1 }
+    }
+}
+
+/// The reference replanner ([`crate::planner`]).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlannerConfig {
+    /// Planned clearance beyond `d_safe` (m).
+    pub margin_m: f64,
+    /// Largest lateral slope of the planned detour.
+    pub slope: f64,
+    pub resolution_m: f64,
+    pub lookahead_m: f64,
+    /// Relative gain needed to switch the side an obstacle group is passed on.
+    pub hysteresis: f64,
+    /// Least radius (m) of the planned path's bends into valleys.
+    pub bend_radius_m: f64,
+}
+
+impl Default for PlannerConfig {
+    fn default() -> Self {
+        let p = PlannerSettings::default();
+        Self {
+            margin_m: p.margin_m,
+            slope: p.slope,
+            resolution_m: p.resolution_m,
+            lookahead_m: p.lookahead_m,
+            hysteresis: p.hysteresis,
+            bend_radius_m: p.bend_radius_m,
+        }
+    }
+}
+
+/// The SQP.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SolverConfig {
+    /// Most SQP iterations (QPs) per control step.
+    pub max_iterations: u32,
+    /// Real-time iteration: one QP per step when its full step is feasible (warm-started,
+    /// the iterates converge over the steps); more only when it is not.
+    pub real_time: bool,
+    /// Wall-clock cap per control step (ms), well inside the 100 ms deadline.
+    pub time_limit_ms: u64,
+    /// Converged when the largest control step is below this.
+    pub step_tolerance: f64,
+    /// L1 penalty of the constraint slack (per metre per stage).
+    pub slack_weight: f64,
+    /// A plan needing more violation than this (m) is infeasible: Halted.
+    pub infeasibility_tolerance_m: f64,
+    pub qp_max_iterations: u32,
+    pub qp_tolerance: f64,
+}
+
+impl Default for SolverConfig {
+    fn default() -> Self {
+        Self {
+            max_iterations: 3,
+            real_time: true,
+            time_limit_ms: 40,
+            step_tolerance: 1e-4,
+            slack_weight: 1e4,
+            infeasibility_tolerance_m: 1e-3,
+            qp_max_iterations: 40,
+            qp_tolerance: 1e-6,
+        }
+    }
+}
+
+/// The service loop.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LoopConfig {
+    /// Control period (ms): 2 ms inside the watchdog's 100 ms command deadline.
+    pub period_ms: u64,
+    /// `valid_until_ns` = publish time + this (ms).
+    pub command_valid_ms: u64,
+    /// An estimate older than this (ms) is no input: the command is a stop.
+    pub estimate_max_age_ms: u64,
+}
+
+impl Default for LoopConfig {
+    fn default() -> Self {
+        Self { period_ms: 98, command_valid_ms: 100, estimate_max_age_ms: 250 }
+    }
+}
+
+/// Everything the `nmpc` service reads from its TOML file.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NmpcConfig {
+    #[serde(rename = "loop")]
+    pub control_loop: LoopConfig,
+    pub model: ModelConfig,
+    pub cost: CostConfig,
+    pub constraints: ConstraintConfig,
+    pub reference: ReferenceConfig,
+    pub planner: PlannerConfig,
+    pub solver: SolverConfig,
+}
+
+impl NmpcConfig {
+    pub fn bounds(&self) -> Bounds {
+        let c = &self.constraints;
+        Bounds {
+            x_min: c.x_min_m,
+            x_max: c.x_max_m,
+            y_min: c.y_min_m,
+            y_max: c.y_max_m,
+            v_max: c.v_max_mps,
+            omega_max: c.omega_max_radps,
+        }
+    }
+
+    pub fn weights(&self) -> Weights {
+        Weights { state: self.cost.state_weights, control: self.cost.control_weights, lambda: self.cost.lambda }
+    }
+
+    pub fn potential(&self) -> Potential {
+        match self.cost.potential {
+            PotentialKind::Cutoff => Potential::Cutoff { distance_m: self.cost.potential_cutoff_m },
+            PotentialKind::Literal => Potential::Literal,
+            PotentialKind::None => Potential::None,
+        }
+    }
+
+    pub fn constraint_mode(&self) -> ConstraintMode {
+        ConstraintMode::Hard
+    }
+
+    pub fn sqp_settings(&self) -> SqpSettings {
+        let s = &self.solver;
+        SqpSettings {
+            max_iterations: s.max_iterations,
+            real_time: s.real_time,
+            time_limit: Duration::from_millis(s.time_limit_ms),
+            step_tolerance: s.step_tolerance,
+            slack_weight: s.slack_weight,
+            slack_weight_quadratic: SqpSettings::default().slack_weight_quadratic,
+            infeasibility_tolerance: s.infeasibility_tolerance_m,
+            qp_max_iterations: s.qp_max_iterations,
+            qp_tolerance: s.qp_tolerance,
+        }
+    }
+
+    pub fn planner_settings(&self) -> PlannerSettings {
+        let p = &self.planner;
+        PlannerSettings {
+            margin_m: p.margin_m,
+            slope: p.slope,
+            resolution_m: p.resolution_m,
+            lookahead_m: p.lookahead_m,
+            hysteresis: p.hysteresis,
+            bend_radius_m: p.bend_radius_m,
+        }
+    }
+
+    pub fn goal(&self) -> State {
+        let g = self.reference.goal;
+        State::new(g[0], g[1], g[2])
+    }
+}
+
+impl Config for NmpcConfig {
+    fn validate(&self) -> Result<(), Invalid> {
+        let l = &self.control_loop;
+        if l.period_ms == 0 || l.period_ms > l.command_valid_ms {
+            return Err(Invalid::new(
+                "loop.period_ms",
+                format!("must be 1..=loop.command_valid_ms ({}), got {}", l.command_valid_ms, l.period_ms),
+            ));
+        }
+        if l.command_valid_ms == 0 || l.command_valid_ms > 1000 {
+            return Err(Invalid::new("loop.command_valid_ms", format!("must be 1..=1000, got {}", l.command_valid_ms)));
+        }
+        if l.estimate_max_age_ms == 0 {
+            return Err(Invalid::new("loop.estimate_max_age_ms", "must be > 0"));
+        }
+        let m = &self.model;
+        in_range("model.dt_s", m.dt_s, 1e-3, 1.0)?;
+        if m.horizon == 0 || m.horizon > crate::MAX_HORIZON {
+            return Err(Invalid::new(
+                "model.horizon",
+                format!("must be 1..={}, got {}", crate::MAX_HORIZON, m.horizon),
+            ));
+        }
+        non_negative("model.robot_radius_m", m.robot_radius_m)?;
+        let c = &self.cost;
+        for (i, w) in c.state_weights.iter().enumerate() {
+            positive(&format!("cost.state_weights[{i}]"), *w)?;
+        }
+        for (i, w) in c.control_weights.iter().enumerate() {
+            positive(&format!("cost.control_weights[{i}]"), *w)?;
+        }
+        non_negative("cost.lambda", c.lambda)?;
+        let k = &self.constraints;
+        non_negative("constraints.d_safe_m", k.d_safe_m)?;
+        positive("constraints.v_max_mps", k.v_max_mps)?;
+        positive("constraints.omega_max_radps", k.omega_max_radps)?;
+        if c.potential == PotentialKind::Cutoff
+            && !(c.potential_cutoff_m.is_finite() && c.potential_cutoff_m > k.d_safe_m)
+        {
+            return Err(Invalid::new(
+                "cost.potential_cutoff_m",
+                format!("must be > constraints.d_safe_m ({}), got {}", k.d_safe_m, c.potential_cutoff_m),
+            ));
+        }
+        for (key, v) in [("constraints.x_min_m", k.x_min_m), ("constraints.x_max_m", k.x_max_m)] {
+            if v.is_nan() {
+                return Err(Invalid::new(key, "must be a number (±inf for none)"));
+            }
+        }
+        for (key, v) in [("constraints.y_min_m", k.y_min_m), ("constraints.y_max_m", k.y_max_m)] {
+            if v.is_nan() {
+                return Err(Invalid::new(key, "must be a number (±inf for none)"));
+            }
+        }
+        if k.x_min_m >= k.x_max_m {
+            return Err(Invalid::new("constraints.x_max_m", "must be > constraints.x_min_m"));
+        }
+        if k.y_min_m >= k.y_max_m {
+            return Err(Invalid::new("constraints.y_max_m", "must be > constraints.y_min_m"));
+        }
+        let r = &self.reference;
+        positive("reference.speed_mps", r.speed_mps)?;
+        if r.speed_mps > k.v_max_mps {
+            return Err(Invalid::new(
+                "reference.speed_mps",
+                format!("must be ≤ constraints.v_max_mps ({}), got {}", k.v_max_mps, r.speed_mps),
+            ));
+        }
+        if r.goal.iter().any(|v| !v.is_finite()) {
+            return Err(Invalid::new("reference.goal", "must be finite [x, y, θ]"));
+        }
+        let b = self.bounds();
+        if b.position_violation(r.goal[0], r.goal[1]) > 0.0 {
+            return Err(Invalid::new("reference.goal", "must lie inside the constraints' x / y bounds"));
+        }
+        for (i, w) in r.waypoints.iter().enumerate() {
+            if w.iter().any(|v| !v.is_finite()) {
+                return Err(Invalid::new(format!("reference.waypoints[{i}]"), "must be finite [x, y]"));
+            }
+        }
+        positive("reference.goal_tolerance_m", r.goal_tolerance_m)?;
+        in_range("reference.lookahead_m", r.lookahead_m, 0.01, 2.0)?;
+        let p = &self.planner;
+        non_negative("planner.margin_m", p.margin_m)?;
+        positive("planner.slope", p.slope)?;
+        in_range("planner.resolution_m", p.resolution_m, 1e-3, 1.0)?;
+        positive("planner.lookahead_m", p.lookahead_m)?;
+        if p.lookahead_m / p.resolution_m > 20_000.0 {
+            return Err(Invalid::new("planner.lookahead_m", "more than 20000 samples: raise planner.resolution_m"));
+        }
+        non_negative("planner.hysteresis", p.hysteresis)?;
+        in_range("planner.bend_radius_m", p.bend_radius_m, 0.0, 2.0)?;
+        let s = &self.solver;
+        if s.max_iterations == 0 {
+            return Err(Invalid::new("solver.max_iterations", "must be at least 1"));
+        }
+        if s.time_limit_ms == 0 || s.time_limit_ms >= l.period_ms {
+            return Err(Invalid::new(
+                "solver.time_limit_ms",
+                format!("must be 1..loop.period_ms ({}), got {}", l.period_ms, s.time_limit_ms),
+            ));
+        }
+        positive("solver.step_tolerance", s.step_tolerance)?;
+        positive("solver.slack_weight", s.slack_weight)?;
+        positive("solver.infeasibility_tolerance_m", s.infeasibility_tolerance_m)?;
+        if s.qp_max_iterations == 0 {
+            return Err(Invalid::new("solver.qp_max_iterations", "must be at least 1"));
+        }
+        in_range("solver.qp_tolerance", s.qp_tolerance, 1e-12, 1e-2)?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    #[test]
+    fn shipped_file_is_the_defaults() {
+        let text = include_str!("../../../config/nmpc.toml");
+        let parsed: NmpcConfig = safenav_runtime::config::parse(text, Path::new("config/nmpc.toml")).unwrap();
+        assert_eq!(parsed, NmpcConfig::default());
+        NmpcConfig::default().validate().unwrap();
+    }
+
+    #[test]
+    fn bad_values_name_their_key() {
+        let p = |t: &str| safenav_runtime::config::parse::<NmpcConfig>(t, Path::new("n.toml")).unwrap_err().to_string();
+        assert!(p("[constraints]\nd_safe_m = -0.5\n").contains("constraints.d_safe_m"));
+        assert!(p("[constraints]\nv_max_mps = 0.0\n").contains("constraints.v_max_mps"));
+        assert!(p("[model]\nhorizon = 41\n").contains("model.horizon"));
+        assert!(p("[cost]\npotential_cutoff_m = 0.4\n").contains("cost.potential_cutoff_m"));
+        assert!(p("[reference]\ngoal = [5.0, 0.0, 0.0]\n").contains("reference.goal"));
+        assert!(p("[solver]\ntime_limit_ms = 98\n").contains("solver.time_limit_ms"));
+        assert!(p("[model]\nhorizn = 3\n").contains("horizn"));
+        assert!(p("[cost]\npotential = \"quadratic\"\n").contains("cost.potential"));
+    }
+
+    #[test]
+    fn sections_override_defaults() {
+        let c: NmpcConfig = safenav_runtime::config::parse(
+            "[model]\nhorizon = 40\n[reference]\nwaypoints = [[1.0, 1.0]]\n[cost]\npotential = \"literal\"\n",
+            Path::new("n.toml"),
+        )
+        .unwrap();
+        assert_eq!(c.model.horizon, 40);
+        assert_eq!(c.reference.waypoints, vec![[1.0, 1.0]]);
+        assert_eq!(c.potential(), Potential::Literal);
+        assert_eq!(c.constraints, ConstraintConfig::default());
+    }
+}

@@ -1,0 +1,342 @@
+//! The receding-horizon controller: what the service runs every period, without I/O or
+//! clocks. Each [`Controller::step`] takes the robot's pose and the tracked obstacles and
+//! returns the command to send (the first control of the plan, or a stop) with its status.
+
+use crate::config::NmpcConfig;
+use crate::planner::{Plan, Planner};
+use crate::problem::{Control, Obstacle, Problem, Solution, SqpStatus, State};
+use crate::reference::{Polyline, follow_line};
+use crate::sqp::Sqp;
+use ipc_types::SolverStatus;
+use std::time::{Duration, Instant};
+
+/// What one control step decided.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Command {
+    pub status: SolverStatus,
+    /// The control to apply now; zero unless the status is Solved or Acceptable.
+    pub control: Control,
+    /// The deployed objective of the plan (0 when there is none).
+    pub cost: f64,
+    /// The paper's literal objective of the plan (NaN when there is none).
+    pub literal_cost: f64,
+    /// SQP iterations (QPs) this step.
+    pub iterations: u32,
+    /// Wall-clock time of the whole step (plan + solve).
+    pub solve_time: Duration,
+    /// Least predicted obstacle distance over the horizon (m).
+    pub min_clearance: f64,
+    /// Why, when the command is a stop.
+    pub message: String,
+}
+
+/// The controller state kept between steps: the path, the progress along it, the previous
+/// solution (warm start), the planner's side choices and the solver workspaces.
+#[derive(Debug)]
+pub struct Controller {
+    cfg: NmpcConfig,
+    path: Option<Polyline>,
+    progress: f64,
+    planner: Planner,
+    sqp: Sqp,
+    problem: Problem,
+    solution: Solution,
+    alternative: Solution,
+    warm: Vec<Control>,
+    warm_valid: bool,
+    /// Consecutive steps whose warm start stalled.
+    stalls: u32,
+    guess: Vec<Control>,
+    predicted: Vec<State>,
+}
+
+impl Controller {
+    pub fn new(cfg: NmpcConfig) -> Self {
+        let n = cfg.model.horizon;
+        let mut problem = Problem::paper(State::default(), n);
+        problem.dt = cfg.model.dt_s;
+        problem.bounds = cfg.bounds();
+        problem.weights = cfg.weights();
+        problem.potential = cfg.potential();
+        problem.d_safe = cfg.constraints.d_safe_m;
+        problem.robot_radius = cfg.model.robot_radius_m;
+        problem.constraint = cfg.constraint_mode();
+        Self {
+            planner: Planner::new(cfg.planner_settings()),
+            sqp: Sqp::new(cfg.sqp_settings()),
+            solution: Solution::with_horizon(n),
+            alternative: Solution::with_horizon(n),
+            problem,
+            path: None,
+            progress: 0.0,
+            warm: Vec::with_capacity(n),
+            warm_valid: false,
+            stalls: 0,
+            guess: Vec::with_capacity(n),
+            predicted: Vec::with_capacity(n + 1),
+            cfg,
+        }
+    }
+
+    pub fn config(&self) -> &NmpcConfig {
+        &self.cfg
+    }
+
+    /// The predicted poses of the last step (`[0]` = the pose it started from; only that one
+    /// when the command was a stop).
+    pub fn predicted(&self) -> &[State] {
+        &self.predicted
+    }
+
+    /// The last step's problem (reference, obstacles) and solution, for inspection.
+    pub fn last_problem(&self) -> (&Problem, &Solution) {
+        (&self.problem, &self.solution)
+    }
+
+    /// The path being followed (set from the first valid pose).
+    pub fn path(&self) -> Option<&Polyline> {
+        self.path.as_ref()
+    }
+
+    /// Forget the path and warm start: the next step starts over from its pose.
+    pub fn reset(&mut self) {
+        self.path = None;
+        self.progress = 0.0;
+        self.warm_valid = false;
+        self.planner.reset();
+    }
+
+    /// A stop because the inputs are unusable.
+    pub fn no_input(&mut self, pose: Option<State>, why: impl Into<String>) -> Command {
+        self.warm_valid = false;
+        self.predicted.clear();
+        if let Some(p) = pose.filter(State::is_finite) {
+            self.predicted.push(p);
+        }
+        stop(SolverStatus::NoInput, Duration::ZERO, why.into())
+    }
+
+    /// One control step from `pose` with `obstacles` (positions now, constant velocity).
+    pub fn step(&mut self, pose: State, obstacles: &[Obstacle]) -> Command {
+        let start = Instant::now();
+        if !pose.is_finite() {
+            return self.no_input(None, "the pose is not finite");
+        }
+        if let Some(i) = obstacles.iter().position(|o| !o.is_valid()) {
+            return self.no_input(Some(pose), format!("obstacle {i} is not finite"));
+        }
+        self.predicted.clear();
+        self.predicted.push(pose);
+        let goal = self.cfg.goal();
+        if (pose.x - goal.x).hypot(pose.y - goal.y) <= self.cfg.reference.goal_tolerance_m {
+            self.warm_valid = false;
+            return stop(SolverStatus::GoalReached, start.elapsed(), String::new());
+        }
+        if self.path.is_none() {
+            let mut pts = vec![pose.position()];
+            pts.extend_from_slice(&self.cfg.reference.waypoints);
+            pts.push(goal.position());
+            match Polyline::new(&pts) {
+                Ok(p) => self.path = Some(p),
+                Err(e) => return self.no_input(Some(pose), format!("path: {e}")),
+            }
+            self.progress = 0.0;
+        }
+        let Some(path) = self.path.as_ref() else {
+            return self.no_input(Some(pose), "no path");
+        };
+        self.progress = path.project(pose.position(), self.progress - 0.5, self.progress + 0.5);
+
+        let clearance = self.cfg.constraints.d_safe_m + self.cfg.model.robot_radius_m;
+        let bounds = self.cfg.bounds();
+        let plan = self.planner.plan(path, self.progress, pose.position(), obstacles, clearance, &bounds);
+        let changed = match plan {
+            Plan::Blocked { s, goal_occupied } => {
+                self.warm_valid = false;
+                let why = if goal_occupied {
+                    "the goal is within d_safe of an obstacle".to_string()
+                } else {
+                    format!("no passable side around the obstacles at {s:.2} m along the path")
+                };
+                return stop(SolverStatus::Halted, start.elapsed(), why);
+            }
+            Plan::Ready { changed, .. } => changed,
+        };
+
+        let p = &mut self.problem;
+        p.x0 = pose;
+        let r = &self.cfg.reference;
+        follow_line(
+            self.planner.detour(),
+            pose,
+            r.speed_mps,
+            r.lookahead_m,
+            0.5 * r.goal_tolerance_m,
+            p.dt,
+            self.cfg.model.horizon,
+            &bounds,
+            &mut p.x_ref,
+            &mut p.u_ref,
+        );
+        p.obstacles.clear();
+        p.obstacles.extend_from_slice(obstacles);
+
+        // Candidates: the previous plan shifted (warm start, one real-time iteration) and,
+        // when there is none, it is unusable or it stalls, a fresh start from the reference
+        // controls, both iterated to convergence then. A plan that stands still is where
+        // the Gauss–Newton model is blind (at v = 0 the heading does not move the robot to
+        // first order), so one real-time iteration per step creeps there and a stalled warm
+        // start must not be the only candidate. The lower deployed objective wins.
+        let deadline = start + self.sqp.settings().time_limit;
+        let real_time = self.sqp.settings().real_time;
+        let budget = self.sqp.settings().max_iterations;
+        let use_warm = self.warm_valid && !changed;
+        let mut iterations = 0;
+        if use_warm {
+            shift(&self.warm, &mut self.guess);
+            self.sqp.solve_until(p, Some(&self.guess), &mut self.solution, deadline);
+            iterations += self.solution.iterations;
+        }
+        let stall = use_warm && self.solution.status.is_usable() && stalls(&self.solution, p, &self.cfg, pose, goal);
+        self.stalls = if stall { self.stalls + 1 } else { 0 };
+        // A stall gets what is left of the iteration budget, on alternate steps for
+        // converging the warm start and for the fresh start, so that a step costs at most
+        // `max_iterations` QPs.
+        let left = budget.saturating_sub(iterations).max(1);
+        if stall && self.stalls % 2 == 1 && Instant::now() < deadline {
+            self.guess.clear();
+            self.guess.extend_from_slice(&self.solution.u);
+            self.sqp.settings_mut().real_time = false;
+            self.sqp.settings_mut().max_iterations = left;
+            self.sqp.solve_until(p, Some(&self.guess), &mut self.alternative, deadline);
+            iterations += self.alternative.iterations;
+            if self.alternative.status.is_usable() {
+                std::mem::swap(&mut self.solution, &mut self.alternative);
+            }
+        } else if (!use_warm || !self.solution.status.is_usable() || stall) && Instant::now() < deadline {
+            self.guess.clear();
+            self.guess.extend_from_slice(&p.u_ref);
+            self.sqp.settings_mut().real_time = real_time && !stall;
+            self.sqp.settings_mut().max_iterations = if stall { left } else { budget };
+            self.sqp.solve_until(p, Some(&self.guess), &mut self.alternative, deadline);
+            iterations += self.alternative.iterations;
+            let (a, b) = (&self.solution, &self.alternative);
+            let take = !use_warm
+                || (b.status.is_usable() && (!a.status.is_usable() || b.objective < a.objective))
+                || (!a.status.is_usable() && b.status == SqpStatus::Infeasible);
+            if take {
+                std::mem::swap(&mut self.solution, &mut self.alternative);
+            }
+        }
+        self.sqp.settings_mut().real_time = real_time;
+        self.sqp.settings_mut().max_iterations = budget;
+        self.solution.iterations = iterations;
+        let s = &self.solution;
+        let elapsed = start.elapsed();
+        match s.status {
+            SqpStatus::Solved | SqpStatus::Acceptable => {
+                self.warm.clear();
+                self.warm.extend_from_slice(&s.u);
+                self.warm_valid = true;
+                self.predicted.clear();
+                self.predicted.extend_from_slice(&s.x);
+                Command {
+                    status: if s.status == SqpStatus::Solved { SolverStatus::Solved } else { SolverStatus::Acceptable },
+                    control: s.u[0],
+                    cost: s.objective,
+                    literal_cost: s.literal_objective,
+                    iterations: s.iterations,
+                    solve_time: elapsed,
+                    min_clearance: s.min_clearance,
+                    message: String::new(),
+                }
+            }
+            SqpStatus::Infeasible | SqpStatus::Failed => {
+                self.warm_valid = false;
+                let status =
+                    if s.status == SqpStatus::Infeasible { SolverStatus::Halted } else { SolverStatus::Failed };
+                let mut c = stop(status, elapsed, s.message.clone());
+                c.iterations = s.iterations;
+                c
+            }
+        }
+    }
+}
+
+fn stop(status: SolverStatus, solve_time: Duration, message: String) -> Command {
+    Command {
+        status,
+        control: Control::ZERO,
+        cost: 0.0,
+        literal_cost: f64::NAN,
+        iterations: 0,
+        solve_time,
+        min_clearance: f64::NAN,
+        message,
+    }
+}
+
+/// The plan hardly moves now, or over the horizon, although the reference does.
+fn stalls(s: &Solution, p: &Problem, cfg: &NmpcConfig, pose: State, goal: State) -> bool {
+    let v_ref = cfg.reference.speed_mps;
+    let travel: f64 = s.u.iter().map(|c| c.v.abs() * p.dt).sum();
+    let expected = (v_ref * p.dt * p.horizon() as f64).min((pose.x - goal.x).hypot(pose.y - goal.y));
+    let now = p.u_ref[0].v > 0.5 * v_ref && s.u[0].v.abs() < 0.25 * p.u_ref[0].v;
+    now || travel < 0.5 * expected
+}
+
+/// The previous plan one step on: `u_1 … u_{N−1}, u_{N−1}`.
+fn shift(prev: &[Control], out: &mut Vec<Control>) {
+    out.clear();
+    out.extend_from_slice(&prev[1.min(prev.len())..]);
+    if let Some(&last) = prev.last() {
+        out.push(last);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_input_is_a_stop_with_a_reason() {
+        let mut c = Controller::new(NmpcConfig::default());
+        let cmd = c.step(State::new(f64::NAN, 0.0, 0.0), &[]);
+        assert_eq!((cmd.status, cmd.control), (SolverStatus::NoInput, Control::ZERO));
+        assert!(cmd.message.contains("not finite"));
+        assert!(c.predicted().is_empty());
+        let bad = Obstacle { center: [1.0, 0.0], velocity: [f64::NAN, 0.0], radius: 0.1 };
+        let cmd = c.step(State::default(), &[bad]);
+        assert_eq!((cmd.status, cmd.control), (SolverStatus::NoInput, Control::ZERO));
+        assert!(cmd.message.contains("obstacle 0"));
+    }
+
+    #[test]
+    fn it_drives_towards_the_goal_and_stops_there() {
+        let cfg = NmpcConfig::default();
+        let n = cfg.model.horizon;
+        let mut c = Controller::new(cfg);
+        let cmd = c.step(State::new(1.0, 0.0, 0.0), &[]);
+        assert!(matches!(cmd.status, SolverStatus::Solved | SolverStatus::Acceptable), "{cmd:?}");
+        assert!(cmd.control.v > 0.1 && cmd.control.omega.abs() < 0.1, "{cmd:?}");
+        assert_eq!(c.predicted().len(), n + 1);
+        assert!(c.predicted()[n].x > 1.25);
+        let cmd = c.step(State::new(3.97, 0.01, 0.0), &[]);
+        assert_eq!((cmd.status, cmd.control), (SolverStatus::GoalReached, Control::ZERO));
+        assert_eq!(c.predicted().len(), 1);
+    }
+
+    #[test]
+    fn a_blocked_corridor_is_a_halt() {
+        let mut cfg = NmpcConfig::default();
+        cfg.constraints.y_min_m = -0.8;
+        cfg.constraints.y_max_m = 0.8;
+        let mut c = Controller::new(cfg);
+        let wall = [Obstacle::fixed(2.0, 0.45, 0.1), Obstacle::fixed(2.0, -0.45, 0.1)];
+        let cmd = c.step(State::default(), &wall);
+        assert_eq!((cmd.status, cmd.control), (SolverStatus::Halted, Control::ZERO));
+        assert!(cmd.message.contains("no passable side"), "{}", cmd.message);
+        let cmd = c.step(State::default(), &wall[1..]);
+        assert!(matches!(cmd.status, SolverStatus::Solved | SolverStatus::Acceptable), "{cmd:?}");
+    }
+}

@@ -1,0 +1,48 @@
+//! The shipped systemd units: `systemd-analyze verify` says nothing at all about them, and
+//! each one's offline security exposure is at most 2.0.
+
+use safenav_tests::harness::bin;
+use std::path::PathBuf;
+use std::process::Command;
+
+fn units() -> (tempfile::TempDir, Vec<PathBuf>) {
+    let src = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../systemd");
+    let bindir = bin("safenav").parent().unwrap().to_owned();
+    let dir = tempfile::tempdir().unwrap();
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(&src).unwrap() {
+        let p = e.unwrap().path();
+        let name = p.file_name().unwrap().to_string_lossy().into_owned();
+        if name.ends_with(".service") || name.ends_with(".target") {
+            let text = std::fs::read_to_string(&p).unwrap().replace("@BINDIR@", &bindir.to_string_lossy());
+            let dst = dir.path().join(&name);
+            std::fs::write(&dst, text).unwrap();
+            out.push(dst);
+        }
+    }
+    out.sort();
+    assert_eq!(out.iter().filter(|p| p.extension().is_some_and(|e| e == "service")).count(), 7);
+    (dir, out)
+}
+
+#[test]
+fn every_unit_verifies_without_a_word() {
+    let (_dir, units) = units();
+    let out =
+        Command::new("systemd-analyze").arg("verify").args(&units).output().expect("systemd-analyze is installed");
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success() && text.trim().is_empty(), "systemd-analyze verify:\n{text}");
+}
+
+#[test]
+fn every_service_is_hardened_to_exposure_two_or_less() {
+    let (_dir, units) = units();
+    for u in units.iter().filter(|p| p.extension().is_some_and(|e| e == "service")) {
+        let out = Command::new("systemd-analyze").args(["security", "--offline=yes"]).arg(u).output().unwrap();
+        let text = String::from_utf8_lossy(&out.stdout);
+        let line = text.lines().find(|l| l.contains("Overall exposure level")).unwrap_or_else(|| panic!("{text}"));
+        let level: f64 = line.split(':').nth(1).and_then(|v| v.split_whitespace().next()).unwrap().parse().unwrap();
+        assert!(level <= 2.0, "{}: exposure {level}", u.display());
+        println!("{}: exposure {level}", u.file_name().unwrap().to_string_lossy());
+    }
+}
