@@ -10,7 +10,7 @@
 //!    available (`SAFENAV_PYTHON` overrides the interpreter): median / p99 time, iterations,
 //!    the time ratio and the objective gap, on the deployed formulation.
 //!
-//! `SAFENAV_BENCH_QUICK=1` runs only N = 20.
+//! `SAFENAV_BENCH_QUICK=1` runs only N = 20; `SAFENAV_BENCH_LOOPS_ONLY=1` only part 1.
 
 use safenav_nmpc::instance::{instance_json, solution_json};
 use safenav_nmpc::metrics::error_floor;
@@ -132,6 +132,9 @@ fn main() {
         }
     }
 
+    if std::env::var("SAFENAV_BENCH_LOOPS_ONLY").is_ok_and(|v| v == "1") {
+        return;
+    }
     println!("\n== fixed instances (snapshots of the loops), deployed formulation, solved to convergence");
     let cutoff = match NmpcConfig::default().potential() {
         Potential::Cutoff { distance_m } => distance_m,

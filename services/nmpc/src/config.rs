@@ -59,7 +59,7 @@ impl Default for CostConfig {
             control_weights: [0.1, 0.5],
             lambda: 60.0,
             potential: PotentialKind::Cutoff,
-            potential_cutoff_m: 0.53,
+            potential_cutoff_m: 0.52,
         }
     }
 }

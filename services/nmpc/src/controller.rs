@@ -5,7 +5,7 @@
 use crate::config::NmpcConfig;
 use crate::planner::{Plan, Planner};
 use crate::problem::{Control, Obstacle, Problem, Solution, SqpStatus, State};
-use crate::reference::{Polyline, follow_line};
+use crate::reference::{Keep, Polyline, follow_line};
 use crate::sqp::Sqp;
 use ipc_types::SolverStatus;
 use std::time::{Duration, Instant};
@@ -163,6 +163,12 @@ impl Controller {
             Plan::Ready { changed, .. } => changed,
         };
 
+        // The follower keeps out of the potential's band (where the NMPC meets resistance),
+        // or off the planned margin without a potential.
+        let keep = match self.cfg.potential() {
+            crate::problem::Potential::Cutoff { distance_m } => distance_m + self.cfg.model.robot_radius_m,
+            _ => clearance + self.cfg.planner.margin_m,
+        };
         let p = &mut self.problem;
         p.x0 = pose;
         let r = &self.cfg.reference;
@@ -175,6 +181,7 @@ impl Controller {
             p.dt,
             self.cfg.model.horizon,
             &bounds,
+            Some(Keep { obstacles, distance: keep }),
             &mut p.x_ref,
             &mut p.u_ref,
         );
@@ -182,12 +189,13 @@ impl Controller {
         p.obstacles.extend_from_slice(obstacles);
 
         // Candidates: the previous plan shifted (warm start, one real-time iteration) and,
-        // when there is none, it is unusable or it stalls, a fresh start from the reference
-        // controls, both iterated to convergence then. A plan that stands still is where
-        // the Gauss–Newton model is blind (at v = 0 the heading does not move the robot to
-        // first order), so one real-time iteration per step creeps there and a stalled warm
-        // start must not be the only candidate. The lower deployed objective wins.
-        let deadline = start + self.sqp.settings().time_limit;
+        // when there is none or it is unusable, a start from the reference controls. A plan
+        // that stalls (stands still where the reference moves) is where the Gauss–Newton
+        // model is blind (at v = 0 the heading does not move the robot to first order): one
+        // real-time iteration per step would creep there, so a stall gets the rest of the
+        // step's QP budget, alternately to converge the warm start and to try the start from
+        // the reference; the lower deployed objective wins.
+        let deadline = crate::sqp::after(start, self.sqp.settings().time_limit);
         let real_time = self.sqp.settings().real_time;
         let budget = self.sqp.settings().max_iterations;
         let use_warm = self.warm_valid && !changed;

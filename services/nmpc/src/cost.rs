@@ -19,6 +19,18 @@ pub fn phi(d: f64) -> (f64, f64, f64) {
     (value, -2.0 * a * a * a - e, 6.0 * a * a * a * a + e)
 }
 
+/// `φ` continued below its guard distance (`d < −0.05`) by its tangent: finite everywhere,
+/// so that a robot found inside an obstacle gets a solvable (and infeasible) problem.
+#[inline]
+fn phi_finite(d: f64) -> (f64, f64, f64) {
+    let guard = PHI_POLE + 0.05;
+    if d >= guard {
+        return phi(d);
+    }
+    let (f, g, h) = phi(guard);
+    (f + g * (d - guard), g, h)
+}
+
 /// `φ` as the problem's [`Potential`] shapes it: value, slope, curvature (the curvature is
 /// that of the underlying `φ`, a convex function of `d`, used by the Gauss–Newton model).
 #[inline]
@@ -30,8 +42,8 @@ pub fn potential(p: Potential, d: f64) -> (f64, f64, f64) {
             if d >= dc {
                 return (0.0, 0.0, 0.0);
             }
-            let (f, g, h) = phi(d);
-            let (fc, gc, _) = phi(dc);
+            let (f, g, h) = phi_finite(d);
+            let (fc, gc, _) = phi_finite(dc);
             (f - fc - gc * (d - dc), g - gc, h)
         }
     }
@@ -184,6 +196,9 @@ mod tests {
         let (v, g, _) = potential(p, 0.8 - 1e-9);
         assert!(v.abs() < 1e-8 && g.abs() < 1e-7, "{v} {g}");
         assert_eq!(potential(p, 0.81), (0.0, 0.0, 0.0));
+        // Inside an obstacle it stays finite (and keeps pushing out).
+        let (v, g, _) = potential(p, -0.5);
+        assert!(v.is_finite() && v > potential(p, -0.05).0 && g < 0.0);
         for d in [0.2, 0.5, 0.79] {
             let g_fd = fd(|d| potential(p, d).0, d);
             assert!((potential(p, d).1 - g_fd).abs() < 1e-5 * (1.0 + g_fd.abs()));

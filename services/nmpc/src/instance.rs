@@ -22,11 +22,31 @@
 use crate::config::NmpcConfig;
 use crate::planner::{Plan, Planner};
 use crate::problem::{ConstraintMode, Control, Obstacle, Potential, Problem, Solution, SqpSettings, State};
-use crate::reference::{Polyline, follow_line};
+use crate::reference::{Keep, Polyline, follow_line};
 use crate::sqp::Sqp;
 use serde::Deserialize;
 use serde_json::{Value, json};
 use std::time::{Duration, Instant};
+
+/// `--help` text for `safenav nmpc solve`: the input format and the objective convention.
+pub const SOLVE_HELP: &str = "\
+Solves one NMPC problem and prints the solution.
+
+Input (JSON): {\"N\": 20, \"x0\": [x, y, θ], \"xr\": [[x, y, θ], … N + 1 rows], \"ur\": [[v, ω], … N rows],
+\"obstacles\": [{\"c\": [x, y], \"v\": [vx, vy], \"r\": r}, …], \"constraint\": \"hard\" | \"soft\"},
+optionally \"guess_U\": [[v, ω], … N rows] (initial controls; default ur). Obstacle i is at c + v·k·Δt at
+step k; Δt = 0.1 s, robot radius 0, d_safe = 0.5 m, 0 ≤ x ≤ 4, −2 ≤ y ≤ 2, |v| ≤ 0.15, |ω| ≤ 0.8.
+
+Objective (the paper's, as written): Σ_{k=1..N} ‖x_k − xr_k‖²_A + Σ_{k=0..N−1} ‖u_k − ur_k‖²_B
++ λ Σ_{k=1..N} Σ_i φ(d_ik), A = diag(1, 1, 0.1), B = diag(0.1, 0.5), λ = 60,
+φ(d) = (1/(d + 0.1))² + 10 e^(−d) for every obstacle at every distance, d_ik = |p_k − c_i(k)| − r_i;
+state and obstacle terms over k = 1..N, control terms over k = 0..N−1, angles not wrapped.
+By default this is what is solved; --deployed solves the service's formulation (φ with its C¹ cutoff,
+the better of the plain start and a start along the replanned reference) and still reports the
+literal objective of its answer (and the deployed one as deployed_objective).
+
+Output: {\"status\": solved | acceptable | infeasible | failed, \"objective\", \"X\" (N + 1 rows),
+\"U\" (N rows), \"iterations\", \"solve_time_ms\", …}; infeasible = the service's Halted.";
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -138,6 +158,7 @@ pub fn solve_instance(inst: &Instance, deployed: bool, sqp: &mut Sqp, out: &mut 
             let speed = (path.length() / (p.dt * p.horizon() as f64)).clamp(0.01, p.bounds.v_max);
             let (mut xg, mut ug) = (Vec::new(), Vec::new());
             let r = &cfg.reference;
+            let keep = Keep { obstacles: &p.obstacles, distance: p.d_safe + p.robot_radius };
             follow_line(
                 planner.detour(),
                 p.x0,
@@ -147,6 +168,7 @@ pub fn solve_instance(inst: &Instance, deployed: bool, sqp: &mut Sqp, out: &mut 
                 p.dt,
                 p.horizon(),
                 &p.bounds,
+                Some(keep),
                 &mut xg,
                 &mut ug,
             );
@@ -166,7 +188,7 @@ pub fn solve_instance(inst: &Instance, deployed: bool, sqp: &mut Sqp, out: &mut 
     out.solve_time
 }
 
-/// `safenav nmpc solve`: parses `text`, solves (literal, or the deployed formulation) and
+/// `safenav nmpc solve` (see [`SOLVE_HELP`]): parses `text`, solves (literal, or the deployed formulation) and
 /// returns the JSON answer described in the module docs.
 pub fn solve_instance_json(text: &str, deployed: bool) -> Result<Value, String> {
     let inst = parse_instance(text)?;

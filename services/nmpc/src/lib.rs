@@ -24,7 +24,7 @@
 //! iteration cannot even see a way round). Three changes, each small, make the paper's
 //! behaviour (pass close, reach the goal, halt only when no path exists) reproducible:
 //!
-//! 1. **C¹ influence cutoff on φ** (`cost.potential_cutoff_m` = 0.53 m): below it
+//! 1. **C¹ influence cutoff on φ** (`cost.potential_cutoff_m` = 0.52 m): below it
 //!    `φ(d) − φ(d_c) − φ′(d_c)(d − d_c)`, beyond it 0. The paper's φ, curvature included,
 //!    still acts where it matters, in the band just outside `d_safe`, as a stiff cushion that
 //!    keeps the robot off the hard constraint; it no longer pushes at a distance. The band is
@@ -40,10 +40,13 @@
 //!    deterministically and decides with all tracked obstacles in view, not only those
 //!    inside the 2 s horizon. If no side of some group fits in the workspace, or the goal
 //!    is within `d_safe` of an obstacle, the corridor is blocked: **Halted**.
-//! 3. **A reference the robot can drive** ([`reference::follow_line`]): `x^r`, `u^r` are a
-//!    pure-pursuit follower rolled out along the replanned path from the current pose, with
-//!    the model itself, so `u^r` carries the turning needed and B (ω weight 0.5) does not
-//!    make the NMPC postpone turns until it is wedged against an obstacle's margin.
+//! 3. **A reference the robot can drive** ([`reference::follow_line`]): `u^r` and the
+//!    headings of `x^r` are a pure-pursuit follower rolled out from the current pose along
+//!    the replanned path (turning along an obstacle's band, in place if need be, where it
+//!    would enter it), the positions of `x^r` the path's points where the follower is. So
+//!    `u^r` carries the turning needed and B (ω weight 0.5) does not make the NMPC postpone a
+//!    turn until it is wedged against an obstacle's margin, where over a 1–2 s horizon
+//!    standing still is cheaper than turning away.
 //!
 //! The NMPC still optimises the paper's cost with its hard constraints; the replanned
 //! reference only decides where "the reference" is.
@@ -57,9 +60,9 @@
 //! matching merit accepts steps. One real-time iteration per control step from the shifted
 //! previous solution; when its full step is not feasible it iterates further (up to
 //! `solver.max_iterations`); when the plan stalls (it would stand still where the reference
-//! moves) it iterates to convergence and also tries a start from the reference controls,
-//! keeping the lower objective. Caps: `solver.max_iterations` QPs and `solver.time_limit_ms`
-//! (40 ms) per step. Outcomes:
+//! moves) it gets the rest of the step's QP budget, alternately to converge the warm start
+//! and to try a start from the reference controls, keeping the lower objective. Caps:
+//! `solver.max_iterations` (3) QPs and `solver.time_limit_ms` (40 ms) per step. Outcomes:
 //! - **Solved / Acceptable**: converged / a feasible iterate reached by a QP step: apply u₀.
 //! - **Halted** (stop): the constraints need slack beyond `infeasibility_tolerance_m` (a true
 //!   infeasibility: e.g. someone walks at the robot faster than it can back away), or the
@@ -101,7 +104,7 @@
 //! control_weights = [0.1, 0.5]
 //! lambda = 60.0
 //! potential = "cutoff"          # or "literal", "none"
-//! potential_cutoff_m = 0.53
+//! potential_cutoff_m = 0.52
 //! [constraints]
 //! d_safe_m = 0.5
 //! x_min_m = 0.0
@@ -157,7 +160,7 @@ pub mod sqp;
 
 pub use config::NmpcConfig;
 pub use controller::{Command, Controller};
-pub use instance::solve_instance_json;
+pub use instance::{SOLVE_HELP, solve_instance_json};
 pub use problem::{
     Bounds, ConstraintMode, Control, Obstacle, Potential, Problem, Solution, SqpSettings, SqpStatus, State, Weights,
 };

@@ -93,15 +93,17 @@ fn run(rt: &mut Runtime, cfg: NmpcConfig) -> Result<Exit, IpcError> {
         }
         let cmd = control_step(&mut ctl, latest.as_ref(), now_ns(), &mut obstacles);
         counters.count(cmd.status);
-        if last_status != Some(cmd.status) {
+        // Log changes of what the robot does (moving, or which kind of stop), not every
+        // Solved ↔ Acceptable flip.
+        let class = |s: SolverStatus| if s == SolverStatus::Acceptable { SolverStatus::Solved } else { s };
+        if last_status.map(class) != Some(class(cmd.status)) {
             match cmd.status {
-                SolverStatus::Solved | SolverStatus::Acceptable | SolverStatus::GoalReached => {
-                    tracing::info!(status = %cmd.status, "{}", cmd.message)
-                }
+                SolverStatus::Solved | SolverStatus::Acceptable => tracing::info!(status = %cmd.status, "moving"),
+                SolverStatus::GoalReached => tracing::info!("goal reached"),
                 _ => tracing::warn!(status = %cmd.status, "stop: {}", cmd.message),
             }
-            last_status = Some(cmd.status);
         }
+        last_status = Some(cmd.status);
         let predicted = ctl.predicted();
         let est = latest.as_ref();
         let sent = commands.publish_with(|m| fill_command(m, &cmd, predicted, est, now_ns() + valid_ns));

@@ -5,7 +5,8 @@
 //! Variables `z = [δx_1 … δx_N, δu_0 … δu_{N−1}, s_1 … s_N]` (deviations from the current
 //! iterate; one slack per stage, shared by that stage's obstacle and position-bound rows).
 //! Rows, in order: the linearised dynamics (zero cone, 3N), control bounds (4N), position
-//! bounds (≤ 4N, only the finite ones), obstacle distances (N × M), slacks ≥ 0 (N).
+//! bounds (≤ 4N: only those finite and reachable within the horizon), obstacle distances
+//! (N × M, M the obstacles that can come within reach), slacks ≥ 0 (N).
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};

@@ -2,7 +2,7 @@
 //! along it at the reference speed.
 
 use crate::model::angle_diff;
-use crate::problem::{Bounds, Control, State};
+use crate::problem::{Bounds, Control, Obstacle, State};
 
 /// A polyline with cumulative arc length. Consecutive duplicate points are dropped.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -146,9 +146,11 @@ pub fn fill_reference(
 }
 
 /// A pure-pursuit path follower rolled out along `line` from `x0` with the model itself:
-/// `x_ref` (N + 1, `x_ref[0] = x0`) and `u_ref` (N) are then a trajectory the robot can
-/// drive exactly, with the turning it needs in `u_ref` (so the control weight B does not
-/// make the NMPC lazy to turn). Each step aims at the point `lookahead` beyond the nearest
+/// `u_ref` (N) and the headings of `x_ref` (N + 1, `x_ref[0] = x0`) are what the robot
+/// needs to drive along the line, turning included (so the control weight B does not make
+/// the NMPC lazy to turn); the positions of `x_ref[1..]` are the line's points where the
+/// follower is (its projections), so that the reference never cuts a corner of the line
+/// into an obstacle's margin. Each step aims at the point `lookahead` beyond the nearest
 /// point of the line; `ω = 2 v_ref sin α / distance` (clamped), `v = v_ref cos α` (0 when
 /// the target is behind: it turns in place), slowing down over the last `lookahead` to the
 /// end, and standing still within `stop` of the end.
@@ -162,6 +164,7 @@ pub fn follow_line(
     dt: f64,
     n: usize,
     bounds: &Bounds,
+    keep: Option<Keep<'_>>,
     x_ref: &mut Vec<State>,
     u_ref: &mut Vec<Control>,
 ) {
@@ -173,24 +176,68 @@ pub fn follow_line(
     let fallback = [x0.theta.cos(), x0.theta.sin()];
     let mut s = x0;
     let mut sigma = line.project(s.position(), 0.0, lookahead.max(0.5));
-    for _ in 0..n {
+    for k in 0..n {
         sigma = line.project(s.position(), sigma - 0.05, sigma + 0.1 + speed * dt);
         let (target, _) = line.at((sigma + lookahead).min(len), fallback);
         let (dx, dy) = (target[0] - s.x, target[1] - s.y);
         let dist = dx.hypot(dy);
         let to_end = (end[0] - s.x).hypot(end[1] - s.y);
-        let u = if to_end <= stop || dist < 1e-9 {
+        let slow = (to_end / lookahead.max(1e-3)).min(1.0);
+        let mut u = if to_end <= stop || dist < 1e-9 {
             Control::ZERO
         } else {
             let alpha = angle_diff(dy.atan2(dx), s.theta);
-            let slow = (to_end / lookahead.max(1e-3)).min(1.0);
             let v = speed * alpha.cos().max(0.0) * slow;
             let w = 2.0 * speed * alpha.sin() / dist.max(1e-3);
             bounds.clamp_control(Control::new(v, w))
         };
+        if let Some(keep) = &keep
+            && let Some(dir) = keep.slide(s, u, k, dt, [dx, dy])
+        {
+            // About to enter an obstacle's margin: turn along it (in place while the
+            // heading is far off), as the NMPC's constraints would make the robot do.
+            let alpha = angle_diff(dir, s.theta);
+            let v = speed * alpha.cos().max(0.0).powi(2) * slow;
+            u = bounds.clamp_control(Control::new(v, alpha / dt));
+        }
         s = crate::model::step(s, u, dt);
         u_ref.push(u);
-        x_ref.push(s);
+        let on = line.project(s.position(), sigma - 0.05, sigma + 0.1 + speed * dt);
+        let (q, _) = line.at(on, fallback);
+        x_ref.push(State::new(q[0], q[1], s.theta));
+    }
+}
+
+/// What [`follow_line`] keeps clear of: the obstacles (positions now, constant velocity)
+/// and the distance to keep from their surfaces (`d_safe` + robot radius + margin).
+#[derive(Debug, Clone, Copy)]
+pub struct Keep<'a> {
+    pub obstacles: &'a [Obstacle],
+    pub distance: f64,
+}
+
+impl Keep<'_> {
+    /// When the step `u` from `s` (step `k`) would bring the robot closer to an obstacle
+    /// and inside the kept distance: the heading along that obstacle's boundary on the side
+    /// of `towards`.
+    fn slide(&self, s: State, u: Control, k: usize, dt: f64, towards: [f64; 2]) -> Option<f64> {
+        let next = crate::model::step(s, u, dt);
+        let t = (k + 1) as f64 * dt;
+        let mut worst: Option<(f64, [f64; 2])> = None;
+        for o in self.obstacles {
+            let c = o.at_time(t);
+            let d_next = (next.x - c[0]).hypot(next.y - c[1]) - o.radius;
+            let d_now = (s.x - c[0]).hypot(s.y - c[1]) - o.radius;
+            if d_next < self.distance && d_next < d_now && worst.is_none_or(|(d, _)| d_next < d) {
+                worst = Some((d_next, c));
+            }
+        }
+        let (_, c) = worst?;
+        let (nx, ny) = (s.x - c[0], s.y - c[1]);
+        let r = nx.hypot(ny).max(1e-9);
+        let (nx, ny) = (nx / r, ny / r);
+        let along = if -ny * towards[0] + nx * towards[1] >= 0.0 { [-ny, nx] } else { [ny, -nx] };
+        Some(along[1].atan2(along[0]))
     }
 }
 
@@ -247,16 +294,18 @@ mod tests {
         let line = Polyline::new(&[[0.0, 0.3], [1.0, 0.3]]).unwrap();
         let (mut x, mut u) = (Vec::new(), Vec::new());
         let b = Bounds::default();
-        follow_line(&line, State::default(), 0.15, 0.1, 0.02, 0.1, 120, &b, &mut x, &mut u);
+        follow_line(&line, State::default(), 0.15, 0.1, 0.02, 0.1, 120, &b, None, &mut x, &mut u);
         assert_eq!((x.len(), u.len()), (121, 120));
-        // It rolls out the model: x[k+1] = f(x[k], u[k]).
+        // Headings are the model's roll-out; positions lie on the line.
+        let mut s = x[0];
         for k in 0..120 {
-            let n = crate::model::step(x[k], u[k], 0.1);
-            assert_eq!(n, x[k + 1]);
+            s = crate::model::step(s, u[k], 0.1);
+            assert_eq!(s.theta, x[k + 1].theta);
+            assert!(line.project(x[k + 1].position(), 0.0, 1.0) >= 0.0 && (x[k + 1].y - 0.3).abs() < 1e-12);
         }
         assert!(u.iter().all(|c| c.v.abs() <= 0.15 && c.omega.abs() <= 0.8));
         let mid = x.iter().find(|s| s.x > 0.6).unwrap();
-        assert!((mid.y - 0.3).abs() < 0.02, "on the line by x = 0.6: {mid:?}");
+        assert!(mid.theta.abs() < 0.05, "aligned with the line by x = 0.6: {mid:?}");
         let last = x[120];
         assert!((last.x - 1.0).hypot(last.y - 0.3) < 0.03, "stopped at the end: {last:?}");
         assert!(u[119].v.abs() < 1e-3);

@@ -72,13 +72,13 @@ impl Sqp {
     /// `out`. Never panics on bad data: a problem that fails [`Problem::check`] is `Failed`.
     pub fn solve(&mut self, p: &Problem, guess: Option<&[Control]>, out: &mut Solution) {
         let start = Instant::now();
-        self.solve_until(p, guess, out, start + self.settings.time_limit);
+        self.solve_until(p, guess, out, after(start, self.settings.time_limit));
     }
 
     /// [`solve`](Self::solve) with its own deadline (at most `time_limit` from now).
     pub fn solve_until(&mut self, p: &Problem, guess: Option<&[Control]>, out: &mut Solution, deadline: Instant) {
         let start = Instant::now();
-        let deadline = deadline.min(start + self.settings.time_limit);
+        let deadline = deadline.min(after(start, self.settings.time_limit));
         out.x.clear();
         out.u.clear();
         out.message.clear();
@@ -170,6 +170,11 @@ impl Sqp {
             // Converged: the step is negligible, or the QP model cannot improve the merit
             // any more (a scale-free first-order test: it is zero exactly at a KKT point).
             if step <= self.settings.step_tolerance || predicted.abs() <= 1e-11 * (1.0 + merit.abs()) {
+                converged = true;
+                break;
+            }
+            if !accepted && predicted.abs() <= 1e-8 * (1.0 + merit.abs()) {
+                // No decrease left to find at this precision: a stationary point.
                 converged = true;
                 break;
             }
@@ -322,6 +327,11 @@ impl Sqp {
             }
         }
     }
+}
+
+/// `start + d`, saturating (a huge time limit must not overflow the clock).
+pub fn after(start: Instant, d: std::time::Duration) -> Instant {
+    start.checked_add(d).unwrap_or_else(|| start + std::time::Duration::from_secs(365 * 86_400))
 }
 
 /// Replaces `msg` in place (its buffer is reused: no allocation once it is large enough).
