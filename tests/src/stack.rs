@@ -137,6 +137,11 @@ pub fn is_moving(a: &AppliedMotion) -> bool {
 /// After a fault injected at `fault_ns`: the stamp of the last command before it, and the
 /// stamp of the first zero the base applied after that command. Panics with the logs if
 /// there is none.
+/// Stamp of the first zero the base applied after `fault_ns`, if it has arrived yet.
+pub fn first_zero_after(o: &Observer, fault_ns: u64) -> Option<u64> {
+    o.applied_log.iter().filter(|a| a.header.stamp_ns > fault_ns && !is_moving(a)).map(|a| a.header.stamp_ns).min()
+}
+
 pub fn stop_after(o: &Observer, fault_ns: u64) -> (u64, u64) {
     let last_cmd = o
         .command_log

@@ -8,7 +8,7 @@
 
 use ipc_types::{GateReason, SafetyMode, StopReason, now_ns};
 use safenav_runtime::summary::Summary;
-use safenav_tests::stack::{Stack, is_moving, mode_of, stale_motion, stop_after};
+use safenav_tests::stack::{Stack, first_zero_after, is_moving, mode_of, stale_motion, stop_after};
 use std::sync::Mutex;
 use std::time::Duration;
 
@@ -142,8 +142,10 @@ fn a_stale_estimate_stops_the_robot() {
     // A hung EKF: alive (no exit to detect), its estimate just ages.
     let fault = now_ns();
     stack.ekf.signal(libc::SIGSTOP);
-    assert!(o.until(UP, |o| o.last_safety().is_some_and(|s| mode_of(s).1 == Some(StopReason::EstimateStale))));
-    let zero = o.applied_log.iter().find(|a| a.header.stamp_ns > fault && !is_moving(a)).unwrap().header.stamp_ns;
+    // The verdict and the applied zero travel on separate topics: wait for both.
+    assert!(o.until(UP, |o| o.last_safety().is_some_and(|s| mode_of(s).1 == Some(StopReason::EstimateStale))
+        && first_zero_after(o, fault).is_some()));
+    let zero = first_zero_after(&o, fault).unwrap();
     // Max age 250 ms from the last estimate (≤ 100 ms before the fault), plus the 20 ms tick.
     assert!(zero - fault <= 300 * MS, "stopped {:.1} ms after the EKF hung", (zero - fault) as f64 / 1e6);
     stack.ekf.signal(libc::SIGCONT);
@@ -159,8 +161,10 @@ fn a_silent_sensor_stops_the_robot() {
     assert!(o.until_moving(UP), "{}", stack.logs());
     let fault = now_ns();
     stack.imu.signal(libc::SIGSTOP);
-    assert!(o.until(UP, |o| o.last_safety().is_some_and(|s| mode_of(s).1 == Some(StopReason::SensorStale))));
-    let zero = o.applied_log.iter().find(|a| a.header.stamp_ns > fault && !is_moving(a)).unwrap().header.stamp_ns;
+    // The verdict and the applied zero travel on separate topics: wait for both.
+    assert!(o.until(UP, |o| o.last_safety().is_some_and(|s| mode_of(s).1 == Some(StopReason::SensorStale))
+        && first_zero_after(o, fault).is_some()));
+    let zero = first_zero_after(&o, fault).unwrap();
     assert!(zero - fault <= 150 * MS, "stopped {:.1} ms after the IMU went silent", (zero - fault) as f64 / 1e6);
     stack.imu.signal(libc::SIGCONT);
     assert!(o.until_moving(UP));
@@ -215,11 +219,12 @@ fn rogue_commands(args: &[&str], want: StopReason) {
     let fault = now_ns();
     let _rogue = stack.domain.spawn(&safenav_tests::harness::bin("standin"), &rogue_args);
     assert!(
-        o.until(UP, |o| o.last_safety().is_some_and(|s| mode_of(s).1 == Some(want))),
-        "watchdog did not report {want}\n{}",
+        o.until(UP, |o| o.last_safety().is_some_and(|s| mode_of(s).1 == Some(want))
+            && first_zero_after(o, fault).is_some()),
+        "watchdog did not report {want} and the base did not stop\n{}",
         stack.logs()
     );
-    let zero = o.applied_log.iter().find(|a| a.header.stamp_ns > fault && !is_moving(a)).unwrap().header.stamp_ns;
+    let zero = first_zero_after(&o, fault).unwrap();
     std::thread::sleep(Duration::from_millis(500));
     o.poll();
     assert!(!o.applied_log.iter().any(|a| a.header.stamp_ns > zero && is_moving(a)), "moved while bad commands flowed");
