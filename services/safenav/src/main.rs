@@ -12,6 +12,7 @@ mod evaluate;
 mod json;
 mod latency;
 mod nmpc_config;
+mod record;
 mod run;
 mod tap;
 

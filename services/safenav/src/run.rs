@@ -3,8 +3,10 @@
 //! left behind), until the goal is reached or the scenario's time is up; then the report.
 
 use crate::evaluate::{self, ErrorStats, Percentiles};
+use crate::record::{LidarMin, Record};
 use ipc_types::{
-    ControlCommand, GroundTruth, Health, LidarScan, Producer, SafetyMode, SafetyState, StateEstimate, stale,
+    AppliedMotion, ControlCommand, GroundTruth, Health, LidarScan, Producer, SafetyMode, SafetyState, StateEstimate,
+    stale,
 };
 use safenav_runtime::exit;
 use safenav_runtime::ipc::{Domain, Ipc};
@@ -89,17 +91,6 @@ fn find_scenario(spec: &str) -> Result<PathBuf, String> {
     candidates.into_iter().find(|p| p.is_file()).ok_or_else(|| {
         format!("no scenario {spec:?}: not a file, and not in config/scenarios or /etc/safenav/scenarios")
     })
-}
-
-/// What the observer recorded, one entry per message.
-#[derive(Default)]
-struct Record {
-    truth: Vec<GroundTruth>,
-    states: Vec<StateEstimate>,
-    commands: Vec<ControlCommand>,
-    safety: Vec<SafetyState>,
-    lidar_min: Vec<(u64, f64)>,
-    health: Vec<Health>,
 }
 
 pub fn run(args: &RunArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::error::Error>> {
@@ -219,6 +210,7 @@ fn supervise(
     let safety = ipc.subscriber::<SafetyState>()?;
     let lidar = ipc.subscriber::<LidarScan>()?;
     let health = ipc.subscriber::<Health>()?;
+    let applied = ipc.subscriber::<AppliedMotion>()?;
     let limit = args.timeout.unwrap_or(sc.duration_s);
     let goal = sc.goal.waypoints.last().copied().unwrap_or([sc.robot.start[0], sc.robot.start[1]]);
     let start = Instant::now();
@@ -229,10 +221,8 @@ fn supervise(
         let _ = commands.receive_each(|m| rec.commands.push(*m));
         let _ = safety.receive_each(|m| rec.safety.push(*m));
         let _ = health.receive_each(|m| rec.health.push(*m));
-        let _ = lidar.receive_each(|m| {
-            let min = m.points().iter().map(|p| p.range_m as f64).fold(f64::INFINITY, f64::min);
-            rec.lidar_min.push((m.header.source_stamp_ns, min));
-        });
+        let _ = applied.receive_each(|m| rec.applied.push(*m));
+        let _ = lidar.receive_each(|m| rec.push_scan(m));
         // Restart what crashed, as systemd's Restart=always would; the simulator ending
         // cleanly means the scenario's time is up.
         let mut scenario_over = false;
@@ -330,16 +320,6 @@ fn stop_all(procs: &mut [Supervised]) {
     }
 }
 
-fn nearest_truth(truth: &[GroundTruth], stamp: u64) -> Option<&GroundTruth> {
-    let i = truth.partition_point(|t| t.header.stamp_ns < stamp);
-    [i.checked_sub(1), Some(i)]
-        .into_iter()
-        .flatten()
-        .filter_map(|i| truth.get(i))
-        .min_by_key(|t| t.header.stamp_ns.abs_diff(stamp))
-        .filter(|t| t.header.stamp_ns.abs_diff(stamp) < 20_000_000)
-}
-
 fn build_report(
     sc: &Scenario,
     rec: &Record,
@@ -369,7 +349,7 @@ fn build_report(
     let floor = evaluate::error_stats(&evaluate::path_error_floor(&reference, &circles, d_safe, n));
     let (mut pos, mut vel, mut blind_ekf, mut blind_lidar) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for s in rec.states.iter().filter(|s| s.stale & stale::ESTIMATE == 0) {
-        if let Some(t) = nearest_truth(&rec.truth, s.header.stamp_ns) {
+        if let Some(t) = rec.truth_at(s.header.stamp_ns) {
             pos.push((s.pose.x - t.pose.x).hypot(s.pose.y - t.pose.y));
             vel.push((s.speed_mps - t.speed_mps).abs());
             let in_blind = t.min_range_bearing_rad < std::f64::consts::FRAC_PI_2 && t.min_range_m.is_finite();
@@ -378,8 +358,8 @@ fn build_report(
             }
         }
     }
-    for &(stamp, lidar_min) in &rec.lidar_min {
-        if let Some(t) = nearest_truth(&rec.truth, stamp)
+    for &LidarMin { stamp_ns: stamp, range_m: lidar_min } in &rec.lidar_min {
+        if let Some(t) = rec.truth_at(stamp)
             && t.min_range_bearing_rad < std::f64::consts::FRAC_PI_2
             && t.min_range_m.is_finite()
             && lidar_min.is_finite()
