@@ -680,7 +680,7 @@ mod tests {
         [0.1, -0.0, 1.0 / 3.0, std::f64::consts::PI, 5e-324, 1.7976931348623157e308, -2.2250738585072014e-308, 1e-7];
 
     fn awkward(i: usize) -> f64 {
-        AWKWARD[i % AWKWARD.len()] * if i / AWKWARD.len() % 2 == 0 { 1.0 } else { -1.0 }
+        AWKWARD[i % AWKWARD.len()] * if (i / AWKWARD.len()).is_multiple_of(2) { 1.0 } else { -1.0 }
     }
 
     fn header(producer: Producer, seq: u64) -> Header {
@@ -782,7 +782,7 @@ mod tests {
         let mut cmd = ControlCommand {
             header: header(Producer::Nmpc, 11),
             v_mps: 0.15,
-            omega_radps: -0.7853981633974483,
+            omega_radps: -std::f64::consts::FRAC_PI_4,
             valid_until_ns: 9_007_199_254_740_993 + 100_000_000,
             cost: 12.345678901234567,
             solve_time_us: 4_321,

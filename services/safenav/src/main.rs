@@ -13,6 +13,7 @@ mod json;
 mod latency;
 mod nmpc_config;
 mod record;
+mod recording;
 mod run;
 mod tap;
 

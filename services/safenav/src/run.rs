@@ -155,11 +155,13 @@ pub fn run(args: &RunArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::erro
     }
     let ipc = Ipc::open("safenav-run", &domain)?;
     let mut rec = Record::default();
-    let outcome = supervise(&ipc, &scenario, args, shutdown, &mut procs, &domain_name, &mut rec);
+    let mut tape = crate::recording::Tape::create(&out.join("recording.mcap"));
+    let outcome = supervise(&ipc, &scenario, args, shutdown, &mut procs, &domain_name, &mut rec, &mut tape);
     let cpu = resources(&procs);
     stop_all(&mut procs);
     let outcome = outcome?;
-    let report = build_report(&scenario, &rec, &outcome, &procs, &cpu);
+    let mut report = build_report(&scenario, &rec, &outcome, &procs, &cpu);
+    report["recording"] = crate::recording::for_report(tape.finish(), &out.join("recording.mcap"), &rec);
     std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&report)?)?;
     std::fs::write(out.join("report.md"), report_markdown(&report))?;
     if args.json {
@@ -195,6 +197,8 @@ struct Outcome {
     duration_s: f64,
 }
 
+// The run's whole state, each piece its own argument.
+#[allow(clippy::too_many_arguments)]
 fn supervise(
     ipc: &Ipc,
     sc: &Scenario,
@@ -203,6 +207,7 @@ fn supervise(
     procs: &mut [Supervised],
     domain: &str,
     rec: &mut Record,
+    tape: &mut crate::recording::Tape,
 ) -> Result<Outcome, Box<dyn std::error::Error>> {
     let truth = ipc.subscriber::<GroundTruth>()?;
     let states = ipc.subscriber::<StateEstimate>()?;
@@ -211,18 +216,44 @@ fn supervise(
     let lidar = ipc.subscriber::<LidarScan>()?;
     let health = ipc.subscriber::<Health>()?;
     let applied = ipc.subscriber::<AppliedMotion>()?;
+    // Recorded only, every topic: the sensors for replay.
+    let imu = ipc.subscriber::<ipc_types::ImuSample>()?;
+    let radar = ipc.subscriber::<ipc_types::RadarDetections>()?;
     let limit = args.timeout.unwrap_or(sc.duration_s);
     let goal = sc.goal.waypoints.last().copied().unwrap_or([sc.robot.start[0], sc.robot.start[1]]);
     let start = Instant::now();
     let mut last_progress = Instant::now();
     loop {
-        let _ = truth.receive_each(|m| rec.truth.push(*m));
-        let _ = states.receive_each(|m| rec.states.push(*m));
-        let _ = commands.receive_each(|m| rec.commands.push(*m));
-        let _ = safety.receive_each(|m| rec.safety.push(*m));
-        let _ = health.receive_each(|m| rec.health.push(*m));
-        let _ = applied.receive_each(|m| rec.applied.push(*m));
-        let _ = lidar.receive_each(|m| rec.push_scan(m));
+        let _ = imu.receive_each(|m| tape.record(m));
+        let _ = radar.receive_each(|m| tape.record(m));
+        let _ = truth.receive_each(|m| {
+            rec.truth.push(*m);
+            tape.record(m)
+        });
+        let _ = states.receive_each(|m| {
+            rec.states.push(*m);
+            tape.record(m)
+        });
+        let _ = commands.receive_each(|m| {
+            rec.commands.push(*m);
+            tape.record(m)
+        });
+        let _ = safety.receive_each(|m| {
+            rec.safety.push(*m);
+            tape.record(m)
+        });
+        let _ = health.receive_each(|m| {
+            rec.health.push(*m);
+            tape.record(m)
+        });
+        let _ = applied.receive_each(|m| {
+            rec.applied.push(*m);
+            tape.record(m)
+        });
+        let _ = lidar.receive_each(|m| {
+            rec.push_scan(m);
+            tape.record(m)
+        });
         // Restart what crashed, as systemd's Restart=always would; the simulator ending
         // cleanly means the scenario's time is up.
         let mut scenario_over = false;
@@ -471,5 +502,6 @@ fn report_markdown(r: &serde_json::Value) -> String {
         f(&r["latency_us"]["source_to_command"]["p99"])
     );
     s += &format!("\nwatchdog stops {} · deadline misses {}\n", r["watchdog_stops"], r["deadline_misses"]);
+    s += &crate::recording::markdown(&r["recording"]);
     s
 }
