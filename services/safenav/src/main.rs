@@ -12,6 +12,7 @@ mod evaluate;
 mod json;
 mod latency;
 mod nmpc_config;
+mod plots;
 mod record;
 mod recording;
 mod run;

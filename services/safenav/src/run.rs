@@ -162,6 +162,7 @@ pub fn run(args: &RunArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::erro
     let outcome = outcome?;
     let mut report = build_report(&scenario, &rec, &outcome, &procs, &cpu);
     report["recording"] = crate::recording::for_report(tape.finish(), &out.join("recording.mcap"), &rec);
+    report["plots"] = crate::plots::for_report(&scenario, &rec, &out);
     std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&report)?)?;
     std::fs::write(out.join("report.md"), report_markdown(&report))?;
     if args.json {
@@ -503,5 +504,6 @@ fn report_markdown(r: &serde_json::Value) -> String {
     );
     s += &format!("\nwatchdog stops {} · deadline misses {}\n", r["watchdog_stops"], r["deadline_misses"]);
     s += &crate::recording::markdown(&r["recording"]);
+    s += &crate::plots::markdown(&r["plots"]);
     s
 }
