@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Smoke run of the aarch64 (Raspberry Pi 4) binaries on this x86_64 machine under qemu-user:
-#   1. every binary answers --help;
+#   1. every binary answers --help (safenav and standin must be there; the others are checked
+#      when built);
 #   2. `safenav nmpc solve` on tests/data/nmpc-small.json, literal and deployed: status solved
 #      (and, if a native build is at hand, the same answer as it within 1e-6);
 #   3. a fast-mode scenario (`safenav run --fast`: simulator, EKF, NMPC, watchdog, gate in one
@@ -42,13 +43,17 @@ n=0
 for b in safenav safenav-rplidar safenav-bno055 safenav-a121 safenav-ekf safenav-nmpc safenav-watchdog \
          safenav-base safenav-sim standin; do
   f=$DIR/$b
-  [ -x "$f" ] || fail "$f is missing (scripts/cross-build.sh builds it)"
+  if [ ! -x "$f" ]; then
+    # CI cross-builds only what the smoke needs (safenav, standin); the rest is optional.
+    case "$b" in safenav|standin) fail "$f is missing (scripts/cross-build.sh builds it)" ;; esac
+    missing="${missing:-} $b"; continue
+  fi
   file -b "$f" | grep -q 'ARM aarch64' || fail "$f is not an aarch64 executable: $(file -b "$f")"
   q "$f" --help > "$W/help.txt" 2>&1 || fail "$b --help exited $? under qemu: $(head -5 "$W/help.txt")"
   grep -q '^Usage:' "$W/help.txt" || fail "$b --help printed no usage: $(head -5 "$W/help.txt")"
   n=$((n + 1))
 done
-ok "--help of $n aarch64 binaries"
+ok "--help of $n aarch64 binaries${missing:+ (not built, not checked:$missing)}"
 
 # 2. One NMPC problem, both formulations.
 for mode in literal deployed; do
