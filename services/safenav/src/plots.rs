@@ -241,6 +241,18 @@ fn segments(points: impl IntoIterator<Item = (f64, f64)>) -> Vec<Vec<(f64, f64)>
     out
 }
 
+/// A tick label: no trailing zeros, no "-0".
+fn tick(v: &f64) -> String {
+    let s = format!("{:.3}", if v.abs() < 1e-9 { 0.0 } else { *v });
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    if s == "-0" { "0".into() } else { s.into() }
+}
+
+/// Room above the data for the legend: `frac` of the span added on top.
+fn headroom(y: Range<f64>, frac: f64) -> Range<f64> {
+    y.start..y.end + (y.end - y.start) * frac
+}
+
 fn font(size: u32) -> TextStyle<'static> {
     (FAMILY, size).into_font().color(&BLACK)
 }
@@ -271,6 +283,8 @@ fn time_chart<'a, 'b>(
         .configure_mesh()
         .x_desc("time (s)")
         .y_desc(y_desc)
+        .x_label_formatter(&tick)
+        .y_label_formatter(&tick)
         .label_style(font(15))
         .axis_desc_style(font(17))
         .light_line_style(RGBColor(235, 235, 235))
@@ -294,17 +308,37 @@ fn key(style: ShapeStyle) -> impl Fn((i32, i32)) -> PathElement<(i32, i32)> {
     move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], style)
 }
 
-/// Draws `points` as lines broken at non-finite values, labelled once.
+/// Draws `points` as lines broken at non-finite values, labelled once. A line wider than
+/// one pixel is drawn as parallel one-pixel lines: plotters outlines wide lines as
+/// polygons, whose joins shoot spikes across the figure at the sharp corners of a
+/// step-shaped series (seen on v and ω).
 fn line(
     chart: &mut Chart<'_, '_>,
     points: impl IntoIterator<Item = (f64, f64)>,
     style: ShapeStyle,
     label: &str,
 ) -> DrawResult {
+    let w = style.stroke_width.max(1) as i32;
+    let thin = ShapeStyle { stroke_width: 1, ..style };
+    // Data units per pixel on each axis.
+    let (x, y) = (chart.x_range(), chart.y_range());
+    let (p0, p1) = (chart.backend_coord(&(x.start, y.start)), chart.backend_coord(&(x.end, y.end)));
+    let per_px =
+        ((x.end - x.start) / f64::from((p1.0 - p0.0).max(1)), (y.end - y.start) / f64::from((p0.1 - p1.1).max(1)));
+    let mut offsets = vec![(0, 0)];
+    for k in 1..=(w - 1) / 2 + (w - 1) % 2 {
+        offsets.extend([(k, 0), (0, k)]);
+        if k <= (w - 1) / 2 {
+            offsets.extend([(-k, 0), (0, -k)]);
+        }
+    }
     for (i, seg) in segments(points).into_iter().enumerate() {
-        let s = chart.draw_series(LineSeries::new(seg, style))?;
-        if i == 0 {
-            s.label(label).legend(key(style));
+        for &(dx, dy) in &offsets {
+            let (ox, oy) = (f64::from(dx) * per_px.0, f64::from(dy) * per_px.1);
+            let s = chart.draw_series(LineSeries::new(seg.iter().map(|&(a, b)| (a + ox, b + oy)), thin))?;
+            if i == 0 && (dx, dy) == (0, 0) {
+                s.label(label).legend(key(style));
+            }
         }
     }
     Ok(())
@@ -408,6 +442,8 @@ fn trajectory(d: &Data, root: &Area<'_>) -> Result<Drawn, Box<dyn std::error::Er
         .configure_mesh()
         .x_desc("x (m)")
         .y_desc("y (m)")
+        .x_label_formatter(&tick)
+        .y_label_formatter(&tick)
         .label_style(font(15))
         .axis_desc_style(font(17))
         .light_line_style(RGBColor(238, 238, 238))
@@ -472,12 +508,10 @@ fn trajectory(d: &Data, root: &Area<'_>) -> Result<Drawn, Box<dyn std::error::Er
         }
     }
     if !ekf.is_empty() {
-        let style = EKF.stroke_width(2);
-        chart.draw_series(LineSeries::new(ekf, style))?.label("EKF estimate").legend(key(style));
+        line(&mut chart, ekf, EKF.stroke_width(2), "EKF estimate")?;
     }
     if let Some(&last) = truth.last() {
-        let style = TRUTH.stroke_width(3);
-        chart.draw_series(LineSeries::new(truth, style))?.label("true path").legend(key(style));
+        line(&mut chart, truth, TRUTH.stroke_width(3), "true path")?;
         chart.draw_series(std::iter::once(Circle::new(last, 5, TRUTH.filled())))?;
     }
     chart.draw_series(std::iter::once(TriangleMarker::new((start[0], start[1]), 7, BLACK.filled())))?;
@@ -505,7 +539,7 @@ fn min_range(d: &Data, root: &Area<'_>) -> Result<Drawn, Box<dyn std::error::Err
     let y =
         bounds(truth.iter().chain(&lidar).chain(&ekf).map(|p| p.1).chain([0.0, D_SAFE_M]), 0.05).unwrap_or(0.0..1.0);
     // Walls far away would flatten what matters: the view ends at 4 m.
-    let y = 0.0..y.end.min(4.0);
+    let y = headroom(0.0..y.end.min(4.0), 0.35);
     let mut chart = time_chart(root, "Minimum range (paper Fig. 7)", d.t_end, y, "range (m)")?;
     let r = d.sc.robot.radius_m;
     let style = PERSON.stroke_width(1);
@@ -555,7 +589,7 @@ fn blind_spot_error(d: &Data, root: &Area<'_>) -> Result<Drawn, Box<dyn std::err
         return Ok(Drawn::Skipped("no finite error"));
     };
     let caption = "Blind-spot range error |estimate − truth|, bearing in [0, π/2) (paper Fig. 4)";
-    let mut chart = time_chart(root, caption, d.t_end, 0.0..y.end, "range error (m)")?;
+    let mut chart = time_chart(root, caption, d.t_end, headroom(0.0..y.end, 0.2), "range error (m)")?;
     let mean = |v: &[(f64, f64)]| v.iter().map(|p| p.1).sum::<f64>() / v.len().max(1) as f64;
     for (pts, colour, what) in [(&lidar, LIDAR, "LiDAR nearest return"), (&ekf, EKF, "EKF fused")] {
         if pts.is_empty() {
@@ -588,9 +622,9 @@ fn velocity(d: &Data, root: &Area<'_>) -> Result<Drawn, Box<dyn std::error::Erro
         let commanded: Vec<(f64, f64)> =
             rec.commands.iter().map(|c| (d.t(c.header.stamp_ns), get(c.v_mps, c.omega_radps))).collect();
         let y = bounds(applied.iter().chain(&commanded).map(|p| p.1).chain([0.0]), 0.08).unwrap_or(-1.0..1.0);
-        let mut chart = time_chart(panel, caption, d.t_end, y, unit)?;
-        line(&mut chart, commanded, EKF.stroke_width(1), "commanded (NMPC)")?;
+        let mut chart = time_chart(panel, caption, d.t_end, headroom(y, 0.3), unit)?;
         line(&mut chart, applied, TRUTH.stroke_width(2), "applied (base, after the watchdog's gate)")?;
+        line(&mut chart, commanded, EKF.stroke_width(1), "commanded (NMPC), on top")?;
         legend(&mut chart, SeriesLabelPosition::UpperRight)?;
     }
     Ok(Drawn::Yes)
@@ -621,7 +655,7 @@ fn latency_hist(d: &Data, root: &Area<'_>) -> Result<Drawn, Box<dyn std::error::
     for &v in &ms {
         counts[((v / width) as usize).min(bins - 1)] += 1;
     }
-    let top = *counts.iter().max().unwrap_or(&1) as f64 * 1.1;
+    let top = *counts.iter().max().unwrap_or(&1) as f64 * 1.3;
     let mut chart = ChartBuilder::on(root)
         .caption(format!("Sensor → command latency, n = {}", ms.len()), font(22))
         .margin(12)
@@ -632,6 +666,8 @@ fn latency_hist(d: &Data, root: &Area<'_>) -> Result<Drawn, Box<dyn std::error::
         .configure_mesh()
         .x_desc("command stamp − oldest sensor sample (ms)")
         .y_desc("commands")
+        .x_label_formatter(&tick)
+        .y_label_formatter(&|v| format!("{v:.0}"))
         .label_style(font(15))
         .axis_desc_style(font(17))
         .light_line_style(RGBColor(235, 235, 235))
@@ -677,7 +713,7 @@ fn solve_times(d: &Data, root: &Area<'_>) -> Result<Drawn, Box<dyn std::error::E
     } else {
         format!("NMPC solve time (watchdog deadline 100 ms, off the scale; max {max:.1} ms)")
     };
-    let mut chart = time_chart(root, &caption, d.t_end, 0.0..top, "solve time (ms)")?;
+    let mut chart = time_chart(root, &caption, d.t_end, headroom(0.0..top, 0.25), "solve time (ms)")?;
     for (ok, colour, what) in [(true, TRUTH, "solved / acceptable"), (false, PERSON, "failed, halted or stop")] {
         let sel: Vec<(f64, f64)> = pts.iter().filter(|p| p.2 == ok).map(|p| (p.0, p.1)).collect();
         if sel.is_empty() {
@@ -748,12 +784,23 @@ mod tests {
                 min_range_bearing_rad: if (t as u64) % 4 < 2 { 0.6 } else { 3.0 },
                 ..GroundTruth::default()
             });
+            // Bang-bang steps, as the stack drives now (they made plotters' wide lines spike).
+            let step = |period: f64| if (t / period) as u64 % 2 == 0 { 1.0 } else { -1.0 };
             rec.applied.push(AppliedMotion {
                 header: header(t, t),
-                v_mps: if t > 1.0 { 0.15 } else { 0.0 },
-                omega_radps: 0.3 * (t * 0.5).sin(),
+                v_mps: if t > 1.0 { 0.15 * step(0.3) } else { 0.0 },
+                omega_radps: 0.8 * step(0.42),
                 ..AppliedMotion::default()
             });
+            // A decision and a re-send with one stamp, a little apart (seen live).
+            if k % 15 == 7 {
+                let last = *rec.applied.last().expect("just pushed");
+                rec.applied.push(AppliedMotion {
+                    v_mps: last.v_mps * 0.8,
+                    omega_radps: -last.omega_radps * 0.97,
+                    ..last
+                });
+            }
             if k % 5 == 0 {
                 let mut p = pose(t);
                 p.x += 0.02;
@@ -834,7 +881,17 @@ mod tests {
         assert!(has(&ranges, TRUTH) && has(&ranges, LIDAR) && has(&ranges, EKF));
         let blind = rgb("blind_spot_error.png");
         assert!(has(&blind, LIDAR) && has(&blind, EKF));
-        assert!(has(&rgb("velocity.png"), TRUTH));
+        let vel = rgb("velocity.png");
+        assert!(has(&vel, TRUTH));
+        // Nothing of the applied series below either panel's plotting area (the x-axis
+        // labels), where wide-line spikes went.
+        let (w, panel) = (1100usize, 375usize);
+        for p in 0..2 {
+            for row in (p + 1) * panel - 50..(p + 1) * panel - 5 {
+                let line = &vel[row * w * 3..(row + 1) * w * 3];
+                assert!(!has(line, TRUTH), "velocity.png: applied series at row {row}, below panel {p}");
+            }
+        }
         assert!(has(&rgb("solve_times.png"), PERSON), "the failed solves are drawn apart");
         // SAFENAV_KEEP_PLOTS=1 keeps them to look at.
         if std::env::var_os("SAFENAV_KEEP_PLOTS").is_none() {
