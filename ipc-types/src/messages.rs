@@ -126,7 +126,7 @@ pub struct LidarPoint {
 /// One LiDAR revolution after the driver's sector filter.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("safenav.LidarScan.v1")]
+#[type_name("safenav.LidarScan.v2")]
 pub struct LidarScan {
     /// `source_stamp_ns`: acquisition time of the first point of the revolution.
     pub header: Header,
@@ -140,6 +140,13 @@ pub struct LidarScan {
     pub blind_width_rad: f32,
     /// Valid entries at the front of `points`.
     pub count: u32,
+    /// How the beam swept the revolution, so that consumers can place each point at its
+    /// own time (de-skew): +1 counter-clockwise, −1 clockwise (an RPLiDAR), 0 unknown.
+    /// The point at bearing β was taken `((β − start_bearing_rad)·sweep_dir mod 2π) / 2π ·
+    /// scan_duration_s` after `source_stamp_ns`.
+    pub sweep_dir: i32,
+    /// Bearing of the revolution's first sample (rad).
+    pub start_bearing_rad: f32,
     pub reserved: u32,
     pub points: [LidarPoint; LIDAR_MAX_POINTS],
 }
@@ -154,6 +161,8 @@ impl Default for LidarScan {
             blind_start_rad: 0.0,
             blind_width_rad: 0.0,
             count: 0,
+            sweep_dir: 0,
+            start_bearing_rad: 0.0,
             reserved: 0,
             points: [LidarPoint::default(); LIDAR_MAX_POINTS],
         }
@@ -163,6 +172,17 @@ impl Default for LidarScan {
 impl LidarScan {
     pub fn points(&self) -> &[LidarPoint] {
         &self.points[..(self.count as usize).min(LIDAR_MAX_POINTS)]
+    }
+
+    /// Seconds after `source_stamp_ns` at which the beam pointed at `bearing` (0 when the
+    /// sweep is unknown).
+    pub fn time_of(&self, bearing: f32) -> f64 {
+        if self.sweep_dir == 0 {
+            return 0.0;
+        }
+        let swept = ((bearing - self.start_bearing_rad) as f64 * self.sweep_dir.signum() as f64)
+            .rem_euclid(core::f64::consts::TAU);
+        swept / core::f64::consts::TAU * self.scan_duration_s
     }
 }
 
@@ -626,7 +646,7 @@ assert_layout! {
     Pose2D => 24,
     ImuSample => 40 + 16 * 8 + 8 + 8,
     LidarPoint => 12,
-    LidarScan => 40 + 8 + 4 * 4 + 8 + 12 * LIDAR_MAX_POINTS,
+    LidarScan => 40 + 8 + 4 * 4 + 16 + 12 * LIDAR_MAX_POINTS,
     RadarPeak => 16,
     RadarDetections => 40 + 24 + 24 + 8 + 16 * RADAR_MAX_PEAKS,
     ObstacleTrack => 8 + 16 + 16 + 8 + 128 + 24,

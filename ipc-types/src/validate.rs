@@ -168,6 +168,8 @@ impl Validate for LidarScan {
         range("range_max_m", self.range_max_m as f64, self.range_min_m as f64, RANGE_M)?;
         range("blind_start_rad", self.blind_start_rad as f64, -TAU, TAU)?;
         range("blind_width_rad", self.blind_width_rad as f64, 0.0, TAU)?;
+        range("sweep_dir", self.sweep_dir as f64, -1.0, 1.0)?;
+        range("start_bearing_rad", self.start_bearing_rad as f64, -TAU, TAU)?;
         for p in self.points() {
             range("points.angle_rad", p.angle_rad as f64, -TAU, TAU)?;
             // +inf is the documented "nothing seen"; NaN and negatives are garbage.

@@ -199,6 +199,8 @@ impl Assembler {
             blind_start_rad: self.cfg.blind_start_deg.to_radians().rem_euclid(TAU) as f32,
             blind_width_rad: self.cfg.blind_width_deg.to_radians() as f32,
             count: self.points.len() as u32,
+            sweep_dir: if self.cfg.clockwise { -1 } else { 1 },
+            start_bearing_rad: self.cfg.bearing(0.0) as f32,
             ..LidarScan::default()
         };
         scan.header.source_stamp_ns = self.first_ns;

@@ -64,6 +64,8 @@ impl ToJson for LidarScan {
             "range_max_m": self.range_max_m,
             "blind_start_rad": self.blind_start_rad,
             "blind_width_rad": self.blind_width_rad,
+            "sweep_dir": self.sweep_dir,
+            "start_bearing_rad": self.start_bearing_rad,
             "count": self.count,
             "angle_rad": pts.iter().map(|p| p.angle_rad).collect::<Vec<_>>(),
             "range_m": pts.iter().map(|p| num(p.range_m as f64)).collect::<Vec<_>>(),
@@ -452,6 +454,11 @@ impl FromJson for LidarScan {
             range_max_m: o.f32("range_max_m")?,
             blind_start_rad: o.f32("blind_start_rad")?,
             blind_width_rad: o.f32("blind_width_rad")?,
+            sweep_dir: match o.get("sweep_dir")?.as_i64().map(i32::try_from) {
+                Some(Ok(d)) => d,
+                _ => return err(&o.path("sweep_dir"), "not an i32"),
+            },
+            start_bearing_rad: o.f32("start_bearing_rad")?,
             count,
             ..LidarScan::default()
         };
@@ -716,6 +723,8 @@ mod tests {
             range_max_m: 12.0,
             blind_start_rad: 0.0,
             blind_width_rad: std::f32::consts::FRAC_PI_2,
+            sweep_dir: -1,
+            start_bearing_rad: 0.25,
             count: 720,
             ..LidarScan::default()
         };
