@@ -89,62 +89,168 @@ pub struct Coverage {
     pub lidar_max_m: f64,
 }
 
-fn in_sector(bearing: f64, start: f64, width: f64) -> bool {
+pub(crate) fn in_sector(bearing: f64, start: f64, width: f64) -> bool {
     (bearing - start).rem_euclid(std::f64::consts::TAU) < width
 }
 
-/// Splits a scan (sorted by bearing) into clusters and fits a circle to each small one.
+/// Splits a scan (sorted by bearing) into clusters and fits a circle to each small one,
+/// the whole scan seen from one pose (a robot standing still).
 pub fn detect(scan: &LidarScan, robot: &Pose2D, cfg: &TrackerConfig) -> Vec<Detection> {
-    let pts: Vec<(f64, f64)> = scan
-        .points()
-        .iter()
-        .filter(|p| p.range_m.is_finite())
-        .map(|p| (p.angle_rad as f64, p.range_m as f64))
-        .collect();
-    let xy = |&(a, r): &(f64, f64)| [r * a.cos(), r * a.sin()];
-    let mut clusters: Vec<Vec<(f64, f64)>> = Vec::new();
-    for p in &pts {
-        let split = clusters.last().and_then(|c| c.last()).is_none_or(|q| {
-            let (a, b) = (xy(p), xy(q));
-            let gap = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
-            gap > cfg.cluster_gap_m + 0.03 * p.1
-        });
-        if split {
-            clusters.push(Vec::new());
+    detect_moving(scan, |_| *robot, cfg)
+}
+
+/// One return, placed in the world with the robot's pose when it was taken.
+#[derive(Debug, Clone, Copy)]
+struct Placed {
+    world: [f64; 2],
+    /// Where the sensor was (line of sight for the circle fit).
+    origin: [f64; 2],
+    range: f64,
+}
+
+fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
+/// Principal axis fit of points: (centroid, unit direction, extent along it, RMS distance
+/// across it).
+fn line_fit(pts: &[[f64; 2]]) -> ([f64; 2], [f64; 2], f64, f64) {
+    let n = pts.len().max(1) as f64;
+    let m = [pts.iter().map(|p| p[0]).sum::<f64>() / n, pts.iter().map(|p| p[1]).sum::<f64>() / n];
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for p in pts {
+        let (dx, dy) = (p[0] - m[0], p[1] - m[1]);
+        sxx += dx * dx;
+        sxy += dx * dy;
+        syy += dy * dy;
+    }
+    let angle = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+    let d = [angle.cos(), angle.sin()];
+    let (mut lo, mut hi, mut across) = (f64::INFINITY, f64::NEG_INFINITY, 0.0);
+    for p in pts {
+        let (dx, dy) = (p[0] - m[0], p[1] - m[1]);
+        let along = dx * d[0] + dy * d[1];
+        lo = lo.min(along);
+        hi = hi.max(along);
+        across += (dx * d[1] - dy * d[0]).powi(2);
+    }
+    (m, d, (hi - lo).max(0.0), (across / n).sqrt())
+}
+
+/// A cluster of returns and whether its ends border returns the LiDAR did not see (blanked
+/// sector, out of range): there the object may go on.
+struct Cluster {
+    pts: Vec<Placed>,
+    open_start: bool,
+    open_end: bool,
+}
+
+/// [`detect`] for a robot that moved during the revolution: `pose_at(t)` is the robot's
+/// pose `t` seconds after the scan's first sample, and every return is placed with the
+/// pose of its own time (de-skew: at 0.8 rad/s a 180 ms revolution turns by 8°, 11 cm at
+/// 0.8 m).
+///
+/// Walls are not obstacles here (the workspace bounds keep the robot off them): a cluster
+/// wider than `max_obstacle_width_m` is structure, and so is a straight one cut short by
+/// unseen returns, a piece of wall whose rest lies in the blanked sector. A cluster keeps
+/// growing across a gap where the returns continue its straight line (a wall seen at a
+/// grazing angle, its returns far apart), so a wall does not fall apart into small pieces.
+pub fn detect_moving(scan: &LidarScan, pose_at: impl Fn(f64) -> Pose2D, cfg: &TrackerConfig) -> Vec<Detection> {
+    let mut clusters: Vec<Cluster> = Vec::new();
+    // Whether the previous return (cyclically: the scan's last for its first) went unseen.
+    let mut after_gap = false;
+    let blanked = |bearing: f32| {
+        scan.blind_width_rad > 0.0
+            && in_sector(bearing as f64, scan.blind_start_rad as f64, scan.blind_width_rad as f64)
+    };
+    for p in scan.points() {
+        if !p.range_m.is_finite() {
+            // Only the blanked sector hides a continuation; no return elsewhere means
+            // nothing within range.
+            if blanked(p.angle_rad) {
+                after_gap = true;
+                if let Some(c) = clusters.last_mut() {
+                    c.open_end = true;
+                }
+            }
+            continue;
         }
-        clusters.last_mut().expect("pushed").push(*p);
+        let pose = pose_at(scan.time_of(p.angle_rad));
+        let (a, r) = (pose.yaw + p.angle_rad as f64, p.range_m as f64);
+        let q = Placed { world: [pose.x + r * a.cos(), pose.y + r * a.sin()], origin: [pose.x, pose.y], range: r };
+        let join = clusters.last().and_then(|c| c.pts.last().map(|l| (c, l))).is_some_and(|(c, last)| {
+            let gap = dist(q.world, last.world);
+            if gap <= cfg.cluster_gap_m + 0.03 * r {
+                return true;
+            }
+            // A straight run continuing across a wider gap.
+            let tail: Vec<[f64; 2]> = c.pts.iter().rev().take(10).map(|p| p.world).collect();
+            if tail.len() < 4 || gap > 0.8 {
+                return false;
+            }
+            let (m, d, _, across) = line_fit(&tail);
+            let off = ((q.world[0] - m[0]) * d[1] - (q.world[1] - m[1]) * d[0]).abs();
+            across < 1.5 * cfg.lidar_sigma_m && off < 2.0 * cfg.lidar_sigma_m
+        });
+        if join {
+            clusters.last_mut().expect("joined").pts.push(q);
+        } else {
+            if let Some(c) = clusters.last_mut()
+                && !after_gap
+            {
+                // Ended by a nearer or farther return: the object's own edge.
+                c.open_end = false;
+            }
+            clusters.push(Cluster { pts: vec![q], open_start: after_gap, open_end: false });
+        }
+        after_gap = false;
+    }
+    // Cyclically, the scan's last return precedes its first.
+    if let Some(last) = scan.points().last()
+        && !last.range_m.is_finite()
+        && blanked(last.angle_rad)
+    {
+        if let Some(c) = clusters.first_mut() {
+            c.open_start = true;
+        }
+        if let Some(c) = clusters.last_mut() {
+            c.open_end = true;
+        }
     }
     // The scan wraps at 2π: the last cluster may continue the first.
     if clusters.len() > 1 {
-        let (first, last) = (clusters[0][0], *clusters.last().unwrap().last().unwrap());
-        let (a, b) = (xy(&first), xy(&last));
-        if ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt() <= cfg.cluster_gap_m + 0.03 * first.1 {
+        let (first, last) = (clusters[0].pts[0], *clusters.last().unwrap().pts.last().unwrap());
+        let adjacent = !clusters[0].open_start && !clusters.last().unwrap().open_end;
+        if adjacent && dist(first.world, last.world) <= cfg.cluster_gap_m + 0.03 * first.range {
             let tail = clusters.pop().unwrap();
-            clusters[0].splice(0..0, tail);
+            clusters[0].pts.splice(0..0, tail.pts);
+            clusters[0].open_start = tail.open_start;
         }
     }
-    let (s, c) = robot.yaw.sin_cos();
     clusters
         .iter()
-        .filter(|cl| cl.len() >= cfg.min_cluster_points)
+        .filter(|cl| cl.pts.len() >= cfg.min_cluster_points)
         .filter_map(|cl| {
-            let (a, b) = (xy(&cl[0]), xy(cl.last().unwrap()));
-            let width = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+            let world: Vec<[f64; 2]> = cl.pts.iter().map(|p| p.world).collect();
+            let (mean, _, length, across) = line_fit(&world);
+            let width = dist(world[0], *world.last().unwrap()).max(length);
             if width > cfg.max_obstacle_width_m {
                 return None;
             }
+            let straight = across < 1.2 * cfg.lidar_sigma_m && length >= 0.35;
+            if straight && (cl.open_start || cl.open_end) {
+                return None;
+            }
+            // The outermost returns lie on average half a beam step inside the edges.
+            let range = cl.pts.iter().map(|p| p.range).sum::<f64>() / cl.pts.len() as f64;
+            let step = std::f64::consts::TAU / scan.count.max(1) as f64;
             // The visible arc is the near half of the circle: push the mean point back
             // along the line of sight by the radius.
-            let radius = (width / 2.0).clamp(0.05, cfg.max_obstacle_width_m / 2.0);
-            let n = cl.len() as f64;
-            let mx = cl.iter().map(|p| xy(p)[0]).sum::<f64>() / n;
-            let my = cl.iter().map(|p| xy(p)[1]).sum::<f64>() / n;
-            let d = (mx * mx + my * my).sqrt().max(1e-6);
-            let local = [mx + radius * mx / d, my + radius * my / d];
-            Some(Detection {
-                center: [robot.x + c * local[0] - s * local[1], robot.y + s * local[0] + c * local[1]],
-                radius,
-            })
+            let radius = ((width + range * step) / 2.0).clamp(0.05, cfg.max_obstacle_width_m / 2.0);
+            let o = cl.pts[cl.pts.len() / 2].origin;
+            let (dx, dy) = (mean[0] - o[0], mean[1] - o[1]);
+            let d = dx.hypot(dy).max(1e-6);
+            Some(Detection { center: [mean[0] + radius * dx / d, mean[1] + radius * dy / d], radius })
         })
         .collect()
 }
@@ -437,6 +543,66 @@ mod tests {
         let mean = errs.iter().sum::<f64>() / errs.len() as f64;
         assert!(mean < 0.05, "blind-spot range error {mean:.3} m");
         assert!((t.x[3] - 0.3).abs() < 0.15, "vy {} for a 0.3 m/s walk", t.x[3]);
+    }
+
+    /// A 720-point scan of the segment y = 1, x ∈ [x0, x1] seen from the origin, blanked in
+    /// [0, 90°) if `blind`.
+    fn wall_scan(x0: f64, x1: f64, blind: bool) -> Box<LidarScan> {
+        let mut s = Box::new(LidarScan { count: 720, range_max_m: 12.0, ..LidarScan::default() });
+        if blind {
+            s.blind_width_rad = std::f32::consts::FRAC_PI_2;
+        }
+        for k in 0..720 {
+            let a = k as f64 * std::f64::consts::TAU / 720.0;
+            let hit = (a.sin() > 1e-9).then(|| 1.0 / a.sin()).filter(|r| (x0..=x1).contains(&(r * a.cos())));
+            let blanked = blind && a < std::f64::consts::FRAC_PI_2;
+            s.points[k] = LidarPoint {
+                angle_rad: a as f32,
+                range_m: if blanked { f32::INFINITY } else { hit.map_or(f32::INFINITY, |r| r as f32) },
+                quality: 40,
+                reserved: [0; 3],
+            };
+        }
+        s
+    }
+
+    #[test]
+    fn a_wall_cut_by_the_blind_sector_is_not_an_obstacle() {
+        let robot = Pose2D::default();
+        let cfg = TrackerConfig::default();
+        // 0.8 m of flat face, seen whole: a box side, an obstacle.
+        assert_eq!(detect(&wall_scan(-0.5, 0.3, false), &robot, &cfg).len(), 1);
+        // The same face running into the blanked sector: its visible 0.5 m is a lower
+        // bound of a straight thing, a piece of wall, not a 0.25 m-radius post.
+        let d = detect(&wall_scan(-0.5, 0.3, true), &robot, &cfg);
+        assert!(d.is_empty(), "{d:?}");
+    }
+
+    #[test]
+    fn a_turning_robot_sees_a_post_where_it_stands() {
+        // The robot turns at 0.8 rad/s during a 180 ms revolution that sweeps clockwise
+        // from bearing 0: each return was taken with its own heading.
+        let post = ([0.95, 0.35], 0.1); // seen late in the sweep, after most of the turn
+        let (w, dur) = (0.8, 0.18);
+        let pose_at = |t: f64| Pose2D { x: 0.0, y: 0.0, yaw: w * t };
+        let mut scan = scan_of(&[], &Pose2D::default(), false);
+        scan.scan_duration_s = dur;
+        scan.sweep_dir = -1;
+        scan.start_bearing_rad = 0.0;
+        for p in scan.points[..720].iter_mut() {
+            // The bearing at which the post's ray was seen, given the heading at that time.
+            let t = dur * ((-(p.angle_rad as f64)).rem_euclid(std::f64::consts::TAU) / std::f64::consts::TAU);
+            let one = scan_of(&[post], &pose_at(t), false);
+            p.range_m = one.points.iter().find(|q| q.angle_rad == p.angle_rad).unwrap().range_m;
+        }
+        let cfg = TrackerConfig::default();
+        let moving = detect_moving(&scan, pose_at, &cfg);
+        assert_eq!(moving.len(), 1, "{moving:?}");
+        let err = dist(moving[0].center, post.0);
+        let naive = detect(&scan, &Pose2D::default(), &cfg);
+        let naive_err = dist(naive[0].center, post.0);
+        assert!(err < 0.03, "de-skewed centre {:.3} m off", err);
+        assert!(naive_err > 3.0 * err, "without de-skew {naive_err:.3} m, with {err:.3} m");
     }
 
     #[test]

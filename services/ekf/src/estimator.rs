@@ -1,0 +1,265 @@
+//! The estimator as a pure state machine: feed it the messages in arrival order, ask for a
+//! `StateEstimate` when one is due. The service (`main.rs`) wires it to iceoryx2; fast mode
+//! and replay drive it on simulated or recorded time. No clock is read here: every time
+//! comes from the messages or from the caller.
+
+use crate::config::EkfConfig;
+use crate::filter::{A, BG, PX, PY, RobotFilter, TH, V, W};
+use crate::tracker::{Coverage, Tracker, detect_moving};
+use ipc_types::{
+    AppliedMotion, ImuSample, LidarScan, MAX_TRACKS, ObstacleTrack, Pose2D, RadarDetections, StateEstimate, stale,
+};
+use std::collections::VecDeque;
+
+/// Yaw of a (w, x, y, z) quaternion.
+fn yaw_of(q: &[f64; 4]) -> f64 {
+    let [w, x, y, z] = *q;
+    (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
+}
+
+/// What the estimator knows besides the filters.
+struct Inputs {
+    last_imu: Option<ImuSample>,
+    imu_ns: u64,
+    lidar_ns: u64,
+    radar_ns: u64,
+    lidar_coverage: Coverage,
+    /// Offset from the IMU's heading reference to the world frame, set at the first sample.
+    yaw_offset: Option<f64>,
+    /// Sum of (sin, cos) of the offsets seen before the robot first moved: one heading
+    /// sample carries the sensor's heading noise (≈1°), a second of them averages it down.
+    offset_sum: [f64; 2],
+    /// The robot has been commanded to move.
+    moved: bool,
+    /// Since when the applied command has been zero.
+    zero_since_ns: Option<u64>,
+    /// The robot's recent poses (IMU rate), to place each LiDAR return at its own time.
+    poses: VecDeque<(u64, Pose2D)>,
+}
+
+/// How far back the pose history reaches: more than one LiDAR revolution.
+const POSE_HISTORY_NS: u64 = 600_000_000;
+
+fn lerp_pose(a: &(u64, Pose2D), b: &(u64, Pose2D), t: u64) -> Pose2D {
+    if b.0 <= a.0 {
+        return b.1;
+    }
+    let f = (t.clamp(a.0, b.0) - a.0) as f64 / (b.0 - a.0) as f64;
+    let dyaw = (b.1.yaw - a.1.yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    Pose2D { x: a.1.x + f * (b.1.x - a.1.x), y: a.1.y + f * (b.1.y - a.1.y), yaw: a.1.yaw + f * dyaw }
+}
+
+pub struct Estimator {
+    pub cfg: EkfConfig,
+    pub filter: RobotFilter,
+    pub tracker: Tracker,
+    inputs: Inputs,
+    epoch_ns: u64,
+    /// Times the robot filter was reset for losing positive definiteness.
+    pub resets: u64,
+}
+
+impl Estimator {
+    /// `epoch_ns`: the time origin of the tracker's clock (any stamp before the first input).
+    pub fn new(cfg: EkfConfig, epoch_ns: u64) -> Self {
+        let [x, y, yaw] = cfg.start;
+        Self {
+            filter: RobotFilter::new(x, y, yaw.to_radians(), cfg.filter.clone()),
+            tracker: Tracker::new(cfg.tracker.clone()),
+            inputs: Inputs {
+                last_imu: None,
+                imu_ns: 0,
+                lidar_ns: 0,
+                radar_ns: 0,
+                lidar_coverage: Coverage { blind_start: 0.0, blind_width: 0.0, lidar_max_m: 12.0 },
+                yaw_offset: None,
+                offset_sum: [0.0; 2],
+                moved: false,
+                zero_since_ns: None,
+                poses: VecDeque::new(),
+            },
+            epoch_ns,
+            resets: 0,
+            cfg,
+        }
+    }
+
+    fn secs(&self, ns: u64) -> f64 {
+        ns.saturating_sub(self.epoch_ns) as f64 / 1e9
+    }
+
+    pub fn pose(&self) -> Pose2D {
+        Pose2D { x: self.filter.x[PX], y: self.filter.x[PY], yaw: self.filter.x[TH] }
+    }
+
+    pub fn on_imu(&mut self, s: &ImuSample) {
+        let t = s.header.source_stamp_ns;
+        if let Some(prev) = &self.inputs.last_imu {
+            let dt = t.saturating_sub(prev.header.source_stamp_ns) as f64 / 1e9;
+            self.filter.predict(dt);
+        }
+        self.filter.update_gyro(s.gyro_radps[2]);
+        self.filter.update_accel(s.linear_accel_mps2[0], s.linear_accel_mps2[1]);
+        let heading = yaw_of(&s.orientation_wxyz);
+        if !self.inputs.moved {
+            let o = self.cfg.start[2].to_radians() - heading;
+            self.inputs.offset_sum[0] += o.sin();
+            self.inputs.offset_sum[1] += o.cos();
+            self.inputs.yaw_offset = Some(self.inputs.offset_sum[0].atan2(self.inputs.offset_sum[1]));
+        }
+        let offset = self.inputs.yaw_offset.unwrap_or(0.0);
+        self.filter.update_yaw(heading + offset);
+        if let Some(since) = self.inputs.zero_since_ns
+            && t.saturating_sub(since) as f64 / 1e9 > self.cfg.zupt_after_s
+        {
+            self.filter.zero_velocity();
+        }
+        self.inputs.last_imu = Some(*s);
+        self.inputs.imu_ns = t;
+        let pose = self.pose();
+        self.inputs.poses.push_back((t, pose));
+        while self.inputs.poses.front().is_some_and(|(at, _)| t.saturating_sub(*at) > POSE_HISTORY_NS) {
+            self.inputs.poses.pop_front();
+        }
+        if !self.filter.healthy() {
+            tracing::error!("robot filter lost positive definiteness: reset");
+            let pose = self.pose();
+            self.filter = RobotFilter::new(pose.x, pose.y, pose.yaw, self.cfg.filter.clone());
+            self.resets += 1;
+        }
+    }
+
+    pub fn on_applied(&mut self, a: &AppliedMotion) {
+        self.filter.update_command(a.v_mps, a.omega_radps);
+        if a.v_mps == 0.0 && a.omega_radps == 0.0 {
+            self.inputs.zero_since_ns.get_or_insert(a.header.stamp_ns);
+        } else {
+            self.inputs.zero_since_ns = None;
+            self.inputs.moved = true;
+        }
+    }
+
+    /// The robot's pose at `t_ns`, from the history (the latest beyond its ends).
+    pub fn pose_at(&self, t_ns: u64) -> Pose2D {
+        let h = &self.inputs.poses;
+        let i = h.partition_point(|(at, _)| *at < t_ns);
+        match (i.checked_sub(1).and_then(|j| h.get(j)), h.get(i)) {
+            (Some(a), Some(b)) => lerp_pose(a, b, t_ns),
+            (Some(a), None) => a.1,
+            (None, Some(b)) => b.1,
+            (None, None) => self.pose(),
+        }
+    }
+
+    pub fn on_lidar(&mut self, scan: &LidarScan) {
+        let t = scan.header.source_stamp_ns;
+        let mid = t + (scan.scan_duration_s.max(0.0) * 0.5e9) as u64;
+        self.tracker.predict(self.secs(mid));
+        let pose = self.pose_at(mid);
+        let detections = detect_moving(scan, |dt| self.pose_at(t + (dt * 1e9) as u64), &self.tracker.cfg);
+        self.tracker.update_lidar(&detections, &pose);
+        self.inputs.lidar_coverage = Coverage {
+            blind_start: scan.blind_start_rad as f64,
+            blind_width: scan.blind_width_rad as f64,
+            lidar_max_m: scan.range_max_m as f64,
+        };
+        self.tracker.prune(&pose, &self.inputs.lidar_coverage);
+        self.inputs.lidar_ns = t;
+    }
+
+    pub fn on_radar(&mut self, r: &RadarDetections) {
+        let t = r.header.source_stamp_ns;
+        self.tracker.predict(self.secs(t));
+        let pose = self.pose();
+        let (s, c) = pose.yaw.sin_cos();
+        let sensor = Pose2D {
+            x: pose.x + c * r.mount.x - s * r.mount.y,
+            y: pose.y + s * r.mount.x + c * r.mount.y,
+            yaw: pose.yaw + r.mount.yaw,
+        };
+        let ranges: Vec<f64> = r.peaks().iter().map(|p| p.distance_m).collect();
+        self.tracker.update_radar(&ranges, &sensor, r.fov_rad);
+        self.inputs.radar_ns = t;
+    }
+
+    pub fn stale_flags(&self, now: u64) -> u32 {
+        let old = |at: u64, max_ms: u64| max_ms > 0 && (at == 0 || now.saturating_sub(at) > max_ms * 1_000_000);
+        let mut flags = 0;
+        if old(self.inputs.imu_ns, self.cfg.imu_max_age_ms) {
+            flags |= stale::IMU | stale::ESTIMATE;
+        }
+        if old(self.inputs.lidar_ns, self.cfg.lidar_max_age_ms) {
+            flags |= stale::LIDAR;
+        }
+        if old(self.inputs.radar_ns, self.cfg.radar_max_age_ms) {
+            flags |= stale::RADAR;
+        }
+        flags
+    }
+
+    pub fn fill(&self, m: &mut StateEstimate, now: u64) {
+        let x = &self.filter.x;
+        let (s, c) = x[TH].sin_cos();
+        m.pose = self.pose();
+        m.velocity_world = [x[V] * c, x[V] * s];
+        m.speed_mps = x[V];
+        m.yaw_rate_radps = x[W];
+        m.accel_world = [x[A] * c, x[A] * s];
+        m.orientation_wxyz = [(x[TH] / 2.0).cos(), 0.0, 0.0, (x[TH] / 2.0).sin()];
+        let idx = [PX, PY, TH, V, W];
+        for (i, &a) in idx.iter().enumerate() {
+            for (j, &b) in idx.iter().enumerate() {
+                m.covariance[i * 5 + j] = self.filter.p[(a, b)];
+            }
+        }
+        let _ = BG;
+        m.stale = self.stale_flags(now);
+        let robot = self.pose();
+        let t_now = self.secs(now);
+        let mut tracks: Vec<ObstacleTrack> = self
+            .tracker
+            .tracks
+            .iter()
+            .filter(|t| t.confirmed())
+            .map(|t| {
+                let mut cov = [0.0; 16];
+                for i in 0..4 {
+                    for j in 0..4 {
+                        cov[i * 4 + j] = t.p[(i, j)];
+                    }
+                }
+                ObstacleTrack {
+                    id: t.id,
+                    last_sensor: t.last_sensor.code(),
+                    position: t.center(),
+                    velocity: significant_velocity(t),
+                    radius_m: t.radius,
+                    covariance: cov,
+                    age_s: (t_now - t.born_s).max(0.0),
+                    since_update_s: (t_now - t.updated_s).max(0.0),
+                    range_m: (t.x[0] - robot.x).hypot(t.x[1] - robot.y) - t.radius,
+                }
+            })
+            .collect();
+        tracks.sort_by(|a, b| a.range_m.total_cmp(&b.range_m));
+        tracks.truncate(MAX_TRACKS);
+        m.min_range_m = tracks.first().map_or(f64::INFINITY, |t| t.range_m);
+        m.track_count = tracks.len() as u32;
+        m.tracks[..tracks.len()].copy_from_slice(&tracks);
+        // The oldest sensor sample this estimate rests on.
+        let sources = [self.inputs.imu_ns, self.inputs.lidar_ns, self.inputs.radar_ns];
+        m.header.source_stamp_ns = sources.iter().copied().filter(|&t| t != 0).min().unwrap_or(0);
+    }
+}
+
+/// A track's velocity if it is distinguishable from standing still (χ², 2 dof, 95 %),
+/// else zero: noise on a post's fitted centre must not make the controller dodge a
+/// motion that is not there. The covariance is published as is.
+fn significant_velocity(t: &crate::tracker::Track) -> [f64; 2] {
+    let v = nalgebra::Vector2::new(t.x[2], t.x[3]);
+    let pv = t.p.fixed_view::<2, 2>(2, 2).into_owned();
+    match pv.try_inverse() {
+        Some(inv) if (v.transpose() * inv * v)[0] > 5.99 => [v[0], v[1]],
+        _ => [0.0, 0.0],
+    }
+}
