@@ -9,6 +9,7 @@
 
 mod emulate;
 mod evaluate;
+mod fast;
 mod json;
 mod latency;
 mod nmpc_config;

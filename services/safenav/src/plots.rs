@@ -785,7 +785,7 @@ mod tests {
                 ..GroundTruth::default()
             });
             // Bang-bang steps, as the stack drives now (they made plotters' wide lines spike).
-            let step = |period: f64| if (t / period) as u64 % 2 == 0 { 1.0 } else { -1.0 };
+            let step = |period: f64| if ((t / period) as u64).is_multiple_of(2) { 1.0 } else { -1.0 };
             rec.applied.push(AppliedMotion {
                 header: header(t, t),
                 v_mps: if t > 1.0 { 0.15 * step(0.3) } else { 0.0 },

@@ -35,6 +35,10 @@ pub struct RunArgs {
     /// Stop after this many seconds (default: the scenario's duration).
     #[arg(long)]
     pub timeout: Option<f64>,
+    /// One process on simulated time, as fast as it computes: the same simulator models,
+    /// LiDAR assembler, EKF, NMPC, watchdog logic and gate, without ptys and iceoryx2.
+    #[arg(long)]
+    pub fast: bool,
 }
 
 /// One supervised process.
@@ -114,6 +118,9 @@ pub fn run(args: &RunArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::erro
     for d in [&logs, &cfg_dir, &dev] {
         std::fs::create_dir_all(d)?;
     }
+    if args.fast {
+        return run_fast(args, &scenario, &out);
+    }
     let domain_name = format!("run{}", std::process::id());
     let domain = Domain::new(&domain_name)?;
     let configs = write_configs(&scenario, &cfg_dir)?;
@@ -160,7 +167,8 @@ pub fn run(args: &RunArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::erro
     let cpu = resources(&procs);
     stop_all(&mut procs);
     let outcome = outcome?;
-    let mut report = build_report(&scenario, &rec, &outcome, &procs, &cpu);
+    let restarts = procs.iter().map(|p| (p.name, p.restarts)).collect();
+    let mut report = build_report(&scenario, &rec, &outcome, &restarts, &cpu);
     report["recording"] = crate::recording::for_report(tape.finish(), &out.join("recording.mcap"), &rec);
     report["plots"] = crate::plots::for_report(&scenario, &rec, &out);
     std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&report)?)?;
@@ -173,6 +181,51 @@ pub fn run(args: &RunArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::erro
     }
     // Ctrl-C is the user's choice, not a failure; a run that missed its goal is.
     Ok(if outcome.interrupted || outcome.reached { exit::OK } else { exit::FAILURE })
+}
+
+/// `--fast`: the in-process pipeline on simulated time ([`crate::fast`]), same report.
+fn run_fast(args: &RunArgs, sc: &Scenario, out: &Path) -> Result<i32, Box<dyn std::error::Error>> {
+    let cfg = match crate::fast::Configs::for_scenario(sc) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("safenav: {e}");
+            return Ok(exit::CONFIG);
+        }
+    };
+    let limit = args.timeout.unwrap_or(sc.duration_s);
+    let headless = args.headless;
+    let (rec, outcome) = crate::fast::simulate(sc, cfg, limit, |t, rec| {
+        if let (Some(g), Some(st), Some(c)) = (rec.truth.last(), rec.states.last(), rec.commands.last()) {
+            tracing::debug!(
+                t,
+                truth = ?(g.pose.x, g.pose.y, g.pose.yaw),
+                estimate = ?(st.pose.x, st.pose.y, st.pose.yaw),
+                status = ?ipc_types::SolverStatus::from_u32(c.status),
+                v = c.v_mps,
+                omega = c.omega_radps,
+                tracks = st.track_count,
+                "fast run"
+            );
+        }
+        if !headless {
+            let (x, y) = rec.truth.last().map_or((0.0, 0.0), |g| (g.pose.x, g.pose.y));
+            eprint!("\r{} (fast) {t:>5.1}/{limit:.0} s simulated  robot ({x:>5.2}, {y:>5.2})   ", sc.name);
+        }
+    });
+    if !headless {
+        eprintln!();
+    }
+    let mut report = build_report(sc, &rec, &outcome, &Default::default(), &[]);
+    report["plots"] = crate::plots::for_report(sc, &rec, out);
+    std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&report)?)?;
+    std::fs::write(out.join("report.md"), report_markdown(&report))?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!("{}", report_markdown(&report));
+        println!("run folder: {}", out.display());
+    }
+    Ok(if outcome.reached { exit::OK } else { exit::FAILURE })
 }
 
 struct Configs {
@@ -191,11 +244,14 @@ fn write_configs(sc: &Scenario, dir: &Path) -> std::io::Result<Configs> {
     Ok(Configs { ekf: p(ekf), nmpc: p(nmpc) })
 }
 
-struct Outcome {
-    reached: bool,
-    time_to_goal_s: Option<f64>,
-    interrupted: bool,
-    duration_s: f64,
+/// How a run ended.
+pub struct Outcome {
+    pub reached: bool,
+    /// Simulated seconds from the first ground truth to the goal.
+    pub time_to_goal_s: Option<f64>,
+    pub interrupted: bool,
+    /// Wall-clock seconds the run took.
+    pub duration_s: f64,
 }
 
 // The run's whole state, each piece its own argument.
@@ -356,7 +412,7 @@ fn build_report(
     sc: &Scenario,
     rec: &Record,
     outcome: &Outcome,
-    procs: &[Supervised],
+    restarts: &std::collections::BTreeMap<&'static str, u32>,
     cpu: &[(&'static str, f64, f64)],
 ) -> serde_json::Value {
     let reference: Vec<[f64; 2]> =
@@ -451,7 +507,7 @@ fn build_report(
         "deadline_misses": watchdog.map(|h| h.counters[2]),
         "watchdog_stops": watchdog.map(|h| h.counters[0]),
         "faults": [],
-        "restarts": procs.iter().map(|p| (p.name, p.restarts)).collect::<std::collections::BTreeMap<_, _>>(),
+        "restarts": restarts,
         "cpu_percent": cpu.iter().map(|(n, c, _)| (*n, *c)).collect::<std::collections::BTreeMap<_, _>>(),
         "rss_mb": cpu.iter().map(|(n, _, r)| (*n, *r)).collect::<std::collections::BTreeMap<_, _>>(),
     })

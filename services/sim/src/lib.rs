@@ -10,6 +10,7 @@ pub mod radar;
 pub mod robot;
 pub mod scenario;
 pub mod sensors;
+pub mod truth;
 pub mod world;
 
 use world::{Motion, Obstacle, Shape, Walker, World};

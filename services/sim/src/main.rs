@@ -10,7 +10,7 @@
 
 use clap::Parser;
 use iceoryx2::prelude::*;
-use ipc_types::{AppliedMotion, GroundTruth, Producer, ShapeKind, TruthObstacle, now_ns};
+use ipc_types::{AppliedMotion, GroundTruth, Producer, now_ns};
 use rand::SeedableRng;
 use safenav_runtime::config;
 use safenav_runtime::exit;
@@ -21,7 +21,6 @@ use safenav_sim::radar::RadarModel;
 use safenav_sim::robot::Robot;
 use safenav_sim::scenario::Scenario;
 use safenav_sim::sensors::{ImuModel, LidarModel, Snapshot};
-use safenav_sim::world::{Shape, World};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -236,37 +235,8 @@ fn publish_truth(
     placed: &[safenav_sim::world::Placed],
     stats: &mut safenav_runtime::service::Stats,
 ) {
-    let p = [robot.pose.x, robot.pose.y];
-    let nearest = World::nearest(placed, p);
     let result = truth.publish_with(|g| {
-        g.sim_time_s = t;
-        g.pose = robot.pose;
-        g.velocity_world = [robot.v_mps * robot.pose.yaw.cos(), robot.v_mps * robot.pose.yaw.sin()];
-        g.speed_mps = robot.v_mps;
-        g.yaw_rate_radps = robot.omega_radps;
-        g.min_range_m = nearest.map_or(f64::INFINITY, |(d, _)| d);
-        g.min_range_bearing_rad = nearest.map_or(0.0, |(_, i)| {
-            let c = placed[i].center;
-            ((c[1] - p[1]).atan2(c[0] - p[0]) - robot.pose.yaw).rem_euclid(std::f64::consts::TAU)
-        });
-        let n = placed.len().min(ipc_types::MAX_TRUTH_OBSTACLES);
-        g.obstacle_count = n as u32;
-        for (slot, o) in g.obstacles.iter_mut().zip(placed) {
-            let (shape, size, yaw) = match o.shape {
-                Shape::Circle { radius } => (ShapeKind::Circle, [radius, 0.0], 0.0),
-                Shape::Box { half, yaw } => (ShapeKind::Box, half, yaw),
-            };
-            *slot = TruthObstacle {
-                id: o.id,
-                shape: shape.code(),
-                position: o.center,
-                velocity: o.velocity,
-                size,
-                yaw,
-                active: 1,
-                reserved: 0,
-            };
-        }
+        safenav_sim::truth::fill(g, t, robot, placed);
         g.header.source_stamp_ns = now_ns();
     });
     match result {

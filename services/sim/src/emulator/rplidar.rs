@@ -193,16 +193,7 @@ impl Device {
                 self.angle_deg -= 360.0;
             }
             match self.mode {
-                Mode::Standard => {
-                    let start = angle < step; // first sample of a revolution
-                    let node = Node {
-                        start,
-                        quality: if range.is_some() { 47 } else { 0 },
-                        angle_q6: (angle * 64.0).round() as u16 % (360 * 64),
-                        distance_q2: range.map_or(0, |r| (r * 4000.0).round().min(65535.0) as u16),
-                    };
-                    self.out.extend(node.encode());
-                }
+                Mode::Standard => self.out.extend(standard_node(angle, range, step).encode()),
                 Mode::Express { first } => {
                     self.capsule.push((angle, range));
                     if self.capsule.len() == 32 {
@@ -233,6 +224,18 @@ impl Device {
     pub fn take(&mut self, n: usize) -> Vec<u8> {
         let n = n.min(self.out.len());
         self.out.drain(..n).collect()
+    }
+}
+
+/// The standard-scan sample the device sends for a range measured at `angle_deg`, the
+/// revolution advancing `step_deg` per sample (fast mode feeds these to the driver's
+/// assembler directly).
+pub fn standard_node(angle_deg: f64, range_m: Option<f64>, step_deg: f64) -> Node {
+    Node {
+        start: angle_deg < step_deg, // first sample of a revolution
+        quality: if range_m.is_some() { 47 } else { 0 },
+        angle_q6: (angle_deg * 64.0).round() as u16 % (360 * 64),
+        distance_q2: range_m.map_or(0, |r| (r * 4000.0).round().min(65535.0) as u16),
     }
 }
 

@@ -1,0 +1,370 @@
+//! `safenav run --fast`: the same simulator models, LiDAR assembler (sector filter), EKF,
+//! NMPC, watchdog logic and motion gate as the multi-process stack, stepped in one process
+//! on simulated time. What it leaves out is the transport: no ptys and wire protocols
+//! (the LiDAR's samples still go through the driver's revolution assembler; IMU readings
+//! and radar targets become messages directly), no iceoryx2, no scheduling jitter.
+//!
+//! Rates as live: physics 200 Hz, IMU 100 Hz, LiDAR 5.5 rev/s at 2 kHz samples, radar
+//! 20 Hz, estimate on every scan and at 20 Hz, NMPC every 100 ms, watchdog verdict and
+//! applied motion every 20 ms and on every command, truth 50 Hz. Stamps are simulated
+//! nanoseconds (+1 s, so no message is stamped 0).
+
+use crate::record::Record;
+use crate::run::Outcome;
+use ipc_types::{
+    AppliedMotion, ControlCommand, GroundTruth, Header, Health, ImuSample, Producer, RadarDetections, RadarPeak,
+    SafetyState, StateEstimate, WatchedInput,
+};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use safenav_base::{BaseConfig, Inputs as GateInputs, gate, wheel_speeds};
+use safenav_ekf::config::EkfConfig;
+use safenav_ekf::estimator::Estimator;
+use safenav_nmpc::config::NmpcConfig;
+use safenav_nmpc::controller::Controller;
+use safenav_nmpc::service::{control_step, fill_command};
+use safenav_rplidar::scan::{Assembler, RplidarConfig as LidarDriverConfig};
+use safenav_sim::emulator::rplidar::{RplidarConfig as LidarDeviceConfig, standard_node};
+use safenav_sim::radar::RadarModel;
+use safenav_sim::robot::Robot;
+use safenav_sim::scenario::Scenario;
+use safenav_sim::sensors::{ImuModel, LidarModel, Snapshot};
+use safenav_watchdog::{Watchdog, WatchdogConfig};
+
+const PHYSICS_DT_NS: u64 = 5_000_000;
+const MS: u64 = 1_000_000;
+const EPOCH_NS: u64 = 1_000_000_000;
+
+fn ns(t_s: f64) -> u64 {
+    EPOCH_NS + (t_s * 1e9).round() as u64
+}
+
+/// Sequence numbers per producer: what a publisher would fill in.
+struct Stamper {
+    seq: u64,
+    producer: Producer,
+}
+
+impl Stamper {
+    fn new(producer: Producer) -> Self {
+        Self { seq: 0, producer }
+    }
+
+    fn header(&mut self, stamp_ns: u64, source_ns: u64) -> Header {
+        self.seq += 1;
+        Header {
+            seq: self.seq,
+            stamp_ns,
+            source_stamp_ns: source_ns,
+            trigger_stamp_ns: 0,
+            producer: self.producer.code(),
+            ..Header::default()
+        }
+    }
+}
+
+/// The services' configurations for one fast run.
+pub struct Configs {
+    pub ekf: EkfConfig,
+    pub nmpc: NmpcConfig,
+    pub watchdog: WatchdogConfig,
+    pub base: BaseConfig,
+}
+
+impl Configs {
+    /// The shipped defaults, with start, goal and workspace from the scenario, as
+    /// `safenav run` writes them for the services.
+    pub fn for_scenario(sc: &Scenario) -> Result<Self, String> {
+        let nmpc = safenav_runtime::config::parse::<NmpcConfig>(
+            &crate::nmpc_config::for_scenario(sc),
+            std::path::Path::new("nmpc.toml (from the scenario)"),
+        )
+        .map_err(|e| e.to_string())?;
+        let ekf = EkfConfig { start: sc.robot.start, ..EkfConfig::default() };
+        Ok(Self { ekf, nmpc, watchdog: WatchdogConfig::default(), base: BaseConfig::default() })
+    }
+}
+
+/// Runs `sc` for at most `limit_s` simulated seconds, or until the goal is reached.
+pub fn simulate(
+    sc: &Scenario,
+    cfg: Configs,
+    limit_s: f64,
+    mut progress: impl FnMut(f64, &Record),
+) -> (Record, Outcome) {
+    let wall = std::time::Instant::now();
+    let world = sc.world();
+    let params = sc.robot_params();
+    let mut robot = Robot::at(sc.start_pose());
+    let mut snap =
+        Snapshot { robot: robot.pose, placed: world.placed(0.0), walls: world.walls.clone(), ..Default::default() };
+    // The same seeds as the live simulator's devices.
+    let mut rng_physics = StdRng::seed_from_u64(sc.seed);
+    let mut rng_lidar = StdRng::seed_from_u64(sc.seed ^ 0x11da);
+    let mut rng_imu = StdRng::seed_from_u64(sc.seed ^ 0xb055);
+    let mut rng_radar = StdRng::seed_from_u64(sc.seed ^ 0xa121);
+
+    let lidar_model = LidarModel::default();
+    let lidar_device = LidarDeviceConfig::default();
+    let sample_s = lidar_device.sample_rate.standard_us as f64 * 1e-6;
+    let step_deg = 360.0 * lidar_device.scan_hz * sample_s;
+    let (mut lidar_angle, mut lidar_next_s) = (0.0f64, 0.0f64);
+    let mut assembler = Assembler::new(LidarDriverConfig::default());
+    let mut imu_model = ImuModel::default();
+    let radar_model = RadarModel::default();
+    let radar_driver = safenav_a121::config::A121Config::default();
+
+    let goal = sc.goal.waypoints.last().copied().unwrap_or([sc.robot.start[0], sc.robot.start[1]]);
+    let mut est = Estimator::new(cfg.ekf, EPOCH_NS);
+    let mut ctl = Controller::new(cfg.nmpc);
+    let mut wd = Watchdog::new(cfg.watchdog, EPOCH_NS);
+    let base_cfg = cfg.base;
+    let mut gate_in = GateInputs::default();
+    let mut obstacles = Vec::new();
+    let mut latest_estimate: Option<StateEstimate> = None;
+    let mut last_motion = None;
+
+    let (mut s_imu, mut s_lidar, mut s_radar, mut s_est) = (
+        Stamper::new(Producer::Imu),
+        Stamper::new(Producer::Lidar),
+        Stamper::new(Producer::Radar),
+        Stamper::new(Producer::Ekf),
+    );
+    let (mut s_cmd, mut s_safety, mut s_applied, mut s_truth, mut s_health) = (
+        Stamper::new(Producer::Nmpc),
+        Stamper::new(Producer::Watchdog),
+        Stamper::new(Producer::Base),
+        Stamper::new(Producer::Sim),
+        Stamper::new(Producer::Watchdog),
+    );
+    let mut rec = Record::default();
+    let mut reached = None;
+    let mut tick: u64 = 0;
+    loop {
+        let now = EPOCH_NS + tick * PHYSICS_DT_NS;
+        let t = (now - EPOCH_NS) as f64 / 1e9;
+        let ms = tick * 5; // simulated milliseconds
+
+        // The controller, every 100 ms on the latest estimate.
+        let mut verdict_due = ms.is_multiple_of(20);
+        if ms.is_multiple_of(100) {
+            let cmd = control_step(&mut ctl, latest_estimate.as_ref(), now, &mut obstacles);
+            let mut msg = ControlCommand::default();
+            fill_command(&mut msg, &cmd, ctl.predicted(), latest_estimate.as_ref(), now + 100 * MS);
+            msg.header = Header {
+                source_stamp_ns: msg.header.source_stamp_ns,
+                trigger_stamp_ns: msg.header.trigger_stamp_ns,
+                ..s_cmd.header(now, 0)
+            };
+            wd.on_command(&msg, now);
+            gate_in.command = Some(msg);
+            gate_in.command_rejected = false;
+            rec.commands.push(msg);
+            verdict_due = true;
+        }
+        if verdict_due {
+            // The WaitSet deadline, in simulated time.
+            if let Some(c) = gate_in.command
+                && now.saturating_sub(c.header.stamp_ns) > wd.config().command.deadline_ms * MS
+            {
+                wd.on_deadline_missed();
+            }
+            wd.evaluate(now);
+            let mut s: SafetyState = wd.safety_state(now);
+            s.header = s_safety.header(now, 0);
+            gate_in.safety = Some((s, now));
+            rec.safety.push(s);
+        }
+        if ms.is_multiple_of(1000) {
+            let h = Health {
+                header: s_health.header(now, 0),
+                service: Producer::Watchdog.code(),
+                counters: wd.counters,
+                ..Health::default()
+            };
+            rec.health.push(h);
+            progress(t, &rec);
+        }
+
+        // The base: the gate's decision drives the wheels; the motor controller's own
+        // timeout is moot here (the gate runs every step).
+        let motion = gate(&base_cfg, &gate_in, now);
+        let (l, r) = wheel_speeds(&base_cfg, motion.v_mps, motion.omega_radps);
+        if ms.is_multiple_of(20) || last_motion != Some((motion.v_mps, motion.omega_radps, motion.command_seq)) {
+            let fresh = last_motion.is_none_or(|(_, _, seq)| seq != motion.command_seq) && motion.command_seq != 0;
+            last_motion = Some((motion.v_mps, motion.omega_radps, motion.command_seq));
+            let mut header = s_applied.header(now, 0);
+            if fresh && let Some(c) = gate_in.command {
+                header.source_stamp_ns = c.header.source_stamp_ns;
+                header.trigger_stamp_ns = c.header.stamp_ns;
+            }
+            let a = AppliedMotion {
+                header,
+                v_mps: motion.v_mps,
+                omega_radps: motion.omega_radps,
+                wheel_left_radps: l,
+                wheel_right_radps: r,
+                command_seq: motion.command_seq,
+                command_stamp_ns: motion.command_stamp_ns,
+                gate: motion.gate.code(),
+                reserved: 0,
+            };
+            est.on_applied(&a);
+            rec.applied.push(a);
+        }
+
+        // Physics.
+        robot.step(&params, [l, r], PHYSICS_DT_NS as f64 / 1e9, &mut rng_physics);
+        snap.t = t;
+        snap.robot = robot.pose;
+        snap.v_mps = robot.v_mps;
+        snap.accel_mps2 = robot.accel_mps2;
+        snap.omega_radps = robot.omega_radps;
+        snap.placed = world.placed(t);
+        if ms.is_multiple_of(20) {
+            let mut g = GroundTruth { header: s_truth.header(now, now), ..GroundTruth::default() };
+            safenav_sim::truth::fill(&mut g, t, &robot, &snap.placed);
+            rec.truth.push(g);
+        }
+
+        // Sensors, in their own rhythm; each message processed as it "arrives".
+        let mut publish_estimate = ms.is_multiple_of(50);
+        while lidar_next_s <= t {
+            let range = lidar_model.measure(&snap, lidar_angle, &mut rng_lidar);
+            let node = standard_node(lidar_angle, range, step_deg);
+            if let Some(mut scan) = assembler.push(&node, ns(lidar_next_s)) {
+                let acquired = scan.header.source_stamp_ns;
+                scan.header = s_lidar.header(now, acquired);
+                est.on_lidar(&scan);
+                wd.on_sensor(WatchedInput::Lidar, now);
+                rec.push_scan(&scan);
+                publish_estimate = true;
+            }
+            lidar_next_s += sample_s;
+            lidar_angle += step_deg;
+            if lidar_angle >= 360.0 {
+                lidar_angle -= 360.0;
+            }
+        }
+        if ms.is_multiple_of(10) {
+            let r = imu_model.measure(&snap, 0.01, &mut rng_imu);
+            let s = ImuSample {
+                header: s_imu.header(now, now),
+                accel_mps2: r.accel_mps2,
+                linear_accel_mps2: r.linear_accel_mps2,
+                gyro_radps: r.gyro_radps,
+                mag_tesla: r.mag_tesla,
+                orientation_wxyz: r.quaternion,
+                temperature_c: r.temperature_c,
+                calibration: [3; 4],
+                reserved: [0; 4],
+            };
+            est.on_imu(&s);
+            wd.on_sensor(WatchedInput::Imu, now);
+        }
+        if ms.is_multiple_of(50) {
+            let mut targets: Vec<_> = radar_model
+                .measure(&snap, &mut rng_radar)
+                .into_iter()
+                .filter(|t| (radar_driver.range_start_m..=radar_driver.range_end_m).contains(&t.distance_m))
+                .collect();
+            targets.sort_by(|a, b| b.amplitude.total_cmp(&a.amplitude));
+            let mut d = RadarDetections {
+                header: s_radar.header(now, now),
+                mount: ipc_types::Pose2D {
+                    x: radar_driver.mount_x_m,
+                    y: radar_driver.mount_y_m,
+                    yaw: radar_driver.mount_yaw_deg.to_radians(),
+                },
+                fov_rad: radar_driver.fov_deg.to_radians(),
+                range_min_m: radar_driver.range_start_m,
+                range_max_m: radar_driver.range_end_m,
+                ..RadarDetections::default()
+            };
+            for (slot, t) in d.peaks.iter_mut().zip(&targets) {
+                *slot = RadarPeak { distance_m: t.distance_m, strength: t.amplitude / 100.0 };
+            }
+            d.count = targets.len().min(d.peaks.len()) as u32;
+            est.on_radar(&d);
+            wd.on_sensor(WatchedInput::Radar, now);
+        }
+        if publish_estimate {
+            let mut m = StateEstimate::default();
+            est.fill(&mut m, now);
+            m.header = Header { source_stamp_ns: m.header.source_stamp_ns, ..s_est.header(now, 0) };
+            wd.on_estimate(&m);
+            rec.states.push(m);
+            latest_estimate = Some(m);
+        }
+
+        let at_goal =
+            (robot.pose.x - goal[0]).hypot(robot.pose.y - goal[1]) < sc.goal.tolerance_m && robot.v_mps.abs() < 0.02;
+        if at_goal {
+            reached = Some(t);
+        }
+        if at_goal || t >= limit_s {
+            break;
+        }
+        tick += 1;
+    }
+    rec.health.push(Health {
+        header: s_health.header(EPOCH_NS + tick * PHYSICS_DT_NS, 0),
+        service: Producer::Watchdog.code(),
+        counters: wd.counters,
+        ..Health::default()
+    });
+    let outcome = Outcome {
+        reached: reached.is_some(),
+        time_to_goal_s: reached,
+        interrupted: false,
+        duration_s: wall.elapsed().as_secs_f64(),
+    };
+    (rec, outcome)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::evaluate;
+
+    fn scenario(name: &str) -> Scenario {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../../config/scenarios/{name}.toml"));
+        safenav_runtime::config::load(Some(&path)).expect("shipped scenario parses")
+    }
+
+    /// Every shipped scenario where a path exists: goal reached, never touched, and the
+    /// clearance held to d_safe within the estimator's error (the NMPC keeps d ≥ 0.5 m to
+    /// the *estimated* obstacles; measured 0.49 m to the true ones in `experiment`).
+    #[test]
+    fn every_scenario_reaches_its_goal_safely_in_fast_mode() {
+        for name in ["straight", "experiment"] {
+            let sc = scenario(name);
+            let cfg = Configs::for_scenario(&sc).unwrap();
+            let (rec, outcome) = simulate(&sc, cfg, sc.duration_s, |_, _| {});
+            let clearance: Vec<f64> = rec.truth.iter().map(|t| t.min_range_m).collect();
+            let least = clearance.iter().copied().fold(f64::INFINITY, f64::min);
+            assert!(outcome.reached, "{name}: goal not reached in {} s", sc.duration_s);
+            assert_eq!(evaluate::collisions(&clearance, sc.robot.radius_m), 0, "{name}: collision");
+            assert!(least >= 0.47, "{name}: clearance {least:.3} m");
+            // The estimate stays on the truth: the paper's 0.367 m is the bar to beat.
+            let err: Vec<f64> = rec
+                .states
+                .iter()
+                .filter_map(|s| {
+                    rec.truth_at(s.header.stamp_ns).map(|t| (s.pose.x - t.pose.x).hypot(s.pose.y - t.pose.y))
+                })
+                .collect();
+            let mean = err.iter().sum::<f64>() / err.len() as f64;
+            assert!(mean < 0.10, "{name}: position error {mean:.3} m");
+        }
+    }
+
+    #[test]
+    fn fast_mode_is_deterministic() {
+        let sc = scenario("experiment");
+        let run = || simulate(&sc, Configs::for_scenario(&sc).unwrap(), 20.0, |_, _| {}).0;
+        let (a, b) = (run(), run());
+        let poses = |r: &Record| r.truth.iter().map(|t| (t.pose.x, t.pose.y)).collect::<Vec<_>>();
+        assert_eq!(poses(&a), poses(&b));
+    }
+}
