@@ -80,6 +80,11 @@ impl Configs {
             std::path::Path::new("nmpc.toml (from the scenario)"),
         )
         .map_err(|e| e.to_string())?;
+        // On simulated time the solver's wall-clock cap models nothing and would make the
+        // run depend on the machine (under qemu it cut every solve short): only the
+        // iteration cap bounds a solve here, so a fast run is the same everywhere.
+        let mut nmpc = nmpc;
+        nmpc.solver.time_limit_ms = 60_000;
         let ekf = EkfConfig { start: sc.robot.start, ..EkfConfig::default() };
         Ok(Self { ekf, nmpc, watchdog: WatchdogConfig::default(), base: BaseConfig::default() })
     }
