@@ -7,9 +7,9 @@
 //! (the sensor already averages `hwaas` pulses per sample) and 2 sweeps would need 11.3 kB/s,
 //! so one sweep it is.
 
-use crate::detector::{DetectorConfig, Grid, MAX_PEAKS};
+use crate::detector::{DetectorConfig, Grid, MAX_PEAKS, Peak};
 use crate::protocol::{BASE_STEP_M, Prf, Response, ResultInfo, SensorConfig, Subsweep, valid_step_length};
-use ipc_types::Pose2D;
+use ipc_types::{Pose2D, RadarDetections, RadarPeak};
 use safenav_runtime::config::{Config, Invalid, in_range, non_negative, positive};
 use serde::Deserialize;
 
@@ -199,6 +199,25 @@ impl A121Config {
 
     pub fn mount(&self) -> Pose2D {
         Pose2D { x: self.mount_x_m, y: self.mount_y_m, yaw: self.mount_yaw_deg.to_radians() }
+    }
+
+    /// The message for one frame acquired at `stamp`: geometry from the config, the peaks
+    /// (strongest first) inside the configured range.
+    pub fn detections(&self, peaks: &[Peak], stamp: u64) -> RadarDetections {
+        let mut d = RadarDetections {
+            mount: self.mount(),
+            fov_rad: self.fov_deg.to_radians(),
+            range_min_m: self.range_start_m,
+            range_max_m: self.range_end_m,
+            ..RadarDetections::default()
+        };
+        d.header.source_stamp_ns = stamp;
+        let inside = peaks.iter().filter(|p| (self.range_start_m..=self.range_end_m).contains(&p.distance_m));
+        for (slot, p) in d.peaks.iter_mut().zip(inside) {
+            *slot = RadarPeak { distance_m: p.distance_m, strength: p.strength };
+            d.count += 1;
+        }
+        d
     }
 
     /// Bytes one frame costs on the link: the longest result header, then the IQ data.

@@ -20,9 +20,9 @@
 //! Exit codes: 0 on SIGTERM/SIGINT, 69 when iceoryx2 is unavailable, 78 on a bad config.
 
 use clap::Parser;
-use ipc_types::{HealthState, Producer, RadarDetections, RadarPeak, Validate, now_ns};
+use ipc_types::{HealthState, Producer, RadarDetections, Validate, now_ns};
 use safenav_a121::config::A121Config;
-use safenav_a121::detector::{Detector, Peak};
+use safenav_a121::detector::Detector;
 use safenav_a121::protocol::{
     Command, LogMessage, Message, MessageReader, ProtocolError, Response, ResultInfo, RssVersion, SensorConfig,
     decode_iq,
@@ -422,7 +422,7 @@ impl Driver {
         };
         match peaks {
             Ok(peaks) => {
-                self.publish(detections(&self.cfg, &peaks, stamp));
+                self.publish(self.cfg.detections(&peaks, stamp));
                 Ok(true)
             }
             Err(e) => {
@@ -462,24 +462,6 @@ impl Driver {
             Err(e) => self.rt.stats.error(e.to_string()),
         }
     }
-}
-
-/// The message for one frame: geometry from the config, peaks inside the configured range.
-fn detections(cfg: &A121Config, peaks: &[Peak], stamp: u64) -> RadarDetections {
-    let mut d = RadarDetections {
-        mount: cfg.mount(),
-        fov_rad: cfg.fov_deg.to_radians(),
-        range_min_m: cfg.range_start_m,
-        range_max_m: cfg.range_end_m,
-        ..RadarDetections::default()
-    };
-    d.header.source_stamp_ns = stamp;
-    let inside = peaks.iter().filter(|p| (cfg.range_start_m..=cfg.range_end_m).contains(&p.distance_m));
-    for (slot, p) in d.peaks.iter_mut().zip(inside) {
-        *slot = RadarPeak { distance_m: p.distance_m, strength: p.strength };
-        d.count += 1;
-    }
-    d
 }
 
 fn kind(r: &Response) -> &'static str {

@@ -41,7 +41,7 @@
 //! 0 on SIGTERM/SIGINT (after applying zero), 69 when iceoryx2 or the backend is
 //! unavailable, 78 on a bad config.
 
-use ipc_types::{ControlCommand, GateReason, SafetyMode, SafetyState};
+use ipc_types::{AppliedMotion, ControlCommand, GateReason, SafetyMode, SafetyState};
 use safenav_runtime::config::{Config, Invalid, positive};
 use serde::Deserialize;
 
@@ -164,6 +164,28 @@ pub fn gate(cfg: &BaseConfig, inputs: &Inputs, now_ns: u64) -> Motion {
         command_seq: cmd.header.seq,
         command_stamp_ns: cmd.header.stamp_ns,
     }
+}
+
+/// What the base publishes for `m`: the motion, its wheel speeds and its gate; when `m`
+/// applies `first_of` for the first time, that command's stamps (hop and sensor-to-wheel
+/// latency are measured on those). Seq, stamp and producer are the publisher's.
+pub fn applied_message(cfg: &BaseConfig, m: &Motion, first_of: Option<&ControlCommand>) -> AppliedMotion {
+    let (left, right) = wheel_speeds(cfg, m.v_mps, m.omega_radps);
+    let mut out = AppliedMotion {
+        v_mps: m.v_mps,
+        omega_radps: m.omega_radps,
+        wheel_left_radps: left,
+        wheel_right_radps: right,
+        command_seq: m.command_seq,
+        command_stamp_ns: m.command_stamp_ns,
+        gate: m.gate.code(),
+        ..AppliedMotion::default()
+    };
+    if let (GateReason::Applied, Some(c)) = (m.gate, first_of) {
+        out.header.trigger_stamp_ns = c.header.stamp_ns;
+        out.header.source_stamp_ns = c.header.source_stamp_ns;
+    }
+    out
 }
 
 /// Wheel angular speeds (left, right) in rad/s for a unicycle command: differential drive,

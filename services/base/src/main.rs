@@ -3,7 +3,7 @@
 use clap::Parser;
 use iceoryx2::prelude::*;
 use ipc_types::{AppliedMotion, ControlCommand, GateReason, Producer, SafetyState, now_ns};
-use safenav_base::{BaseConfig, Inputs, Motion, MotorBackend, backend, gate, wheel_speeds};
+use safenav_base::{BaseConfig, Inputs, Motion, MotorBackend, applied_message, backend, gate};
 use safenav_runtime::config;
 use safenav_runtime::exit;
 use safenav_runtime::ipc::{IpcError, Publisher};
@@ -57,24 +57,10 @@ impl Wheels {
     /// Sends `m` to the backend and publishes it; `first_of` is the command when this is
     /// its first application (the hop and sensor-to-wheel latency are measured on those).
     fn apply(&mut self, m: &Motion, first_of: Option<&ControlCommand>, stats: &mut Stats) {
-        let (left, right) = wheel_speeds(&self.cfg, m.v_mps, m.omega_radps);
-        if let Err(e) = self.backend.apply(left, right) {
+        let out = applied_message(&self.cfg, m, first_of);
+        if let Err(e) = self.backend.apply(out.wheel_left_radps, out.wheel_right_radps) {
             tracing::error!("{e}");
             stats.error(e.to_string());
-        }
-        let mut out = AppliedMotion {
-            v_mps: m.v_mps,
-            omega_radps: m.omega_radps,
-            wheel_left_radps: left,
-            wheel_right_radps: right,
-            command_seq: m.command_seq,
-            command_stamp_ns: m.command_stamp_ns,
-            gate: m.gate.code(),
-            ..AppliedMotion::default()
-        };
-        if let (GateReason::Applied, Some(c)) = (m.gate, first_of) {
-            out.header.trigger_stamp_ns = c.header.stamp_ns;
-            out.header.source_stamp_ns = c.header.source_stamp_ns;
         }
         match self.applied.publish(&out) {
             Ok(_) => stats.messages_out += 1,

@@ -19,8 +19,7 @@ impl ImuDeadReckoning {
 
     /// One sample; `start_yaw` aligns the sensor's heading reference with the world.
     pub fn push(&mut self, s: &ImuSample, start_yaw: f64) {
-        let [w, x, y, z] = s.orientation_wxyz;
-        let heading = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+        let heading = crate::filter::yaw_of(&s.orientation_wxyz);
         let yaw = heading + *self.yaw_offset.get_or_insert(start_yaw - heading);
         let t = s.header.source_stamp_ns;
         if let Some(last) = self.last_ns.replace(t) {

@@ -4,18 +4,12 @@
 //! comes from the messages or from the caller.
 
 use crate::config::EkfConfig;
-use crate::filter::{A, BG, PX, PY, RobotFilter, TH, V, W};
+use crate::filter::{A, PX, PY, RobotFilter, TH, V, W, wrap, yaw_of};
 use crate::tracker::{Coverage, Tracker, detect_moving};
 use ipc_types::{
     AppliedMotion, ImuSample, LidarScan, MAX_TRACKS, ObstacleTrack, Pose2D, RadarDetections, StateEstimate, stale,
 };
 use std::collections::VecDeque;
-
-/// Yaw of a (w, x, y, z) quaternion.
-fn yaw_of(q: &[f64; 4]) -> f64 {
-    let [w, x, y, z] = *q;
-    (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
-}
 
 /// What the estimator knows besides the filters.
 struct Inputs {
@@ -24,10 +18,9 @@ struct Inputs {
     lidar_ns: u64,
     radar_ns: u64,
     lidar_coverage: Coverage,
-    /// Offset from the IMU's heading reference to the world frame, set at the first sample.
-    yaw_offset: Option<f64>,
-    /// Sum of (sin, cos) of the offsets seen before the robot first moved: one heading
-    /// sample carries the sensor's heading noise (≈1°), a second of them averages it down.
+    /// Offset from the IMU's heading reference to the world frame: the circular mean, as
+    /// the sum of (sin, cos), of the offsets seen before the robot first moved. One heading
+    /// sample carries the sensor's heading noise (≈1°); a second of them averages it down.
     offset_sum: [f64; 2],
     /// The robot has been commanded to move.
     moved: bool,
@@ -45,7 +38,7 @@ fn lerp_pose(a: &(u64, Pose2D), b: &(u64, Pose2D), t: u64) -> Pose2D {
         return b.1;
     }
     let f = (t.clamp(a.0, b.0) - a.0) as f64 / (b.0 - a.0) as f64;
-    let dyaw = (b.1.yaw - a.1.yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    let dyaw = wrap(b.1.yaw - a.1.yaw);
     Pose2D { x: a.1.x + f * (b.1.x - a.1.x), y: a.1.y + f * (b.1.y - a.1.y), yaw: a.1.yaw + f * dyaw }
 }
 
@@ -72,7 +65,6 @@ impl Estimator {
                 lidar_ns: 0,
                 radar_ns: 0,
                 lidar_coverage: Coverage { blind_start: 0.0, blind_width: 0.0, lidar_max_m: 12.0 },
-                yaw_offset: None,
                 offset_sum: [0.0; 2],
                 moved: false,
                 zero_since_ns: None,
@@ -105,9 +97,8 @@ impl Estimator {
             let o = self.cfg.start[2].to_radians() - heading;
             self.inputs.offset_sum[0] += o.sin();
             self.inputs.offset_sum[1] += o.cos();
-            self.inputs.yaw_offset = Some(self.inputs.offset_sum[0].atan2(self.inputs.offset_sum[1]));
         }
-        let offset = self.inputs.yaw_offset.unwrap_or(0.0);
+        let offset = self.inputs.offset_sum[0].atan2(self.inputs.offset_sum[1]);
         self.filter.update_yaw(heading + offset);
         if let Some(since) = self.inputs.zero_since_ns
             && t.saturating_sub(since) as f64 / 1e9 > self.cfg.zupt_after_s
@@ -212,7 +203,6 @@ impl Estimator {
                 m.covariance[i * 5 + j] = self.filter.p[(a, b)];
             }
         }
-        let _ = BG;
         m.stale = self.stale_flags(now);
         let robot = self.pose();
         let t_now = self.secs(now);

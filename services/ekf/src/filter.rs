@@ -67,7 +67,13 @@ impl Default for FilterNoise {
     }
 }
 
-fn wrap(a: f64) -> f64 {
+/// Yaw of a (w, x, y, z) quaternion.
+pub fn yaw_of(q: &[f64; 4]) -> f64 {
+    let [w, x, y, z] = *q;
+    (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
+}
+
+pub fn wrap(a: f64) -> f64 {
     (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
 

@@ -12,12 +12,12 @@
 use crate::record::Record;
 use crate::run::Outcome;
 use ipc_types::{
-    AppliedMotion, ControlCommand, GroundTruth, Header, Health, ImuSample, Producer, RadarDetections, RadarPeak,
-    SafetyState, StateEstimate, WatchedInput,
+    ControlCommand, GroundTruth, Header, Health, ImuSample, Producer, SafetyState, StateEstimate, WatchedInput,
 };
 use rand::SeedableRng;
 use rand::rngs::StdRng;
-use safenav_base::{BaseConfig, Inputs as GateInputs, gate, wheel_speeds};
+use safenav_a121::detector::Peak;
+use safenav_base::{BaseConfig, Inputs as GateInputs, applied_message, gate};
 use safenav_ekf::config::EkfConfig;
 use safenav_ekf::estimator::Estimator;
 use safenav_nmpc::config::NmpcConfig;
@@ -60,6 +60,16 @@ impl Stamper {
             producer: self.producer.code(),
             ..Header::default()
         }
+    }
+}
+
+/// The watchdog's health message: the report reads its stop and deadline counters.
+fn watchdog_health(stamper: &mut Stamper, now: u64, wd: &Watchdog) -> Health {
+    Health {
+        header: stamper.header(now, 0),
+        service: Producer::Watchdog.code(),
+        counters: wd.counters,
+        ..Health::default()
     }
 }
 
@@ -181,38 +191,24 @@ pub fn simulate(
             rec.safety.push(s);
         }
         if ms.is_multiple_of(1000) {
-            let h = Health {
-                header: s_health.header(now, 0),
-                service: Producer::Watchdog.code(),
-                counters: wd.counters,
-                ..Health::default()
-            };
-            rec.health.push(h);
+            rec.health.push(watchdog_health(&mut s_health, now, &wd));
             progress(t, &rec);
         }
 
         // The base: the gate's decision drives the wheels; the motor controller's own
         // timeout is moot here (the gate runs every step).
         let motion = gate(&base_cfg, &gate_in, now);
-        let (l, r) = wheel_speeds(&base_cfg, motion.v_mps, motion.omega_radps);
+        let first_of = gate_in.command.filter(|c| {
+            c.header.seq == motion.command_seq && last_motion.is_none_or(|(_, _, seq)| seq != motion.command_seq)
+        });
+        let mut a = applied_message(&base_cfg, &motion, first_of.as_ref());
+        let (l, r) = (a.wheel_left_radps, a.wheel_right_radps);
         if ms.is_multiple_of(20) || last_motion != Some((motion.v_mps, motion.omega_radps, motion.command_seq)) {
-            let fresh = last_motion.is_none_or(|(_, _, seq)| seq != motion.command_seq) && motion.command_seq != 0;
             last_motion = Some((motion.v_mps, motion.omega_radps, motion.command_seq));
-            let mut header = s_applied.header(now, 0);
-            if fresh && let Some(c) = gate_in.command {
-                header.source_stamp_ns = c.header.source_stamp_ns;
-                header.trigger_stamp_ns = c.header.stamp_ns;
-            }
-            let a = AppliedMotion {
-                header,
-                v_mps: motion.v_mps,
-                omega_radps: motion.omega_radps,
-                wheel_left_radps: l,
-                wheel_right_radps: r,
-                command_seq: motion.command_seq,
-                command_stamp_ns: motion.command_stamp_ns,
-                gate: motion.gate.code(),
-                reserved: 0,
+            a.header = Header {
+                source_stamp_ns: a.header.source_stamp_ns,
+                trigger_stamp_ns: a.header.trigger_stamp_ns,
+                ..s_applied.header(now, 0)
             };
             est.on_applied(&a);
             rec.applied.push(a);
@@ -268,28 +264,15 @@ pub fn simulate(
             wd.on_sensor(WatchedInput::Imu, now);
         }
         if ms.is_multiple_of(50) {
-            let mut targets: Vec<_> = radar_model
+            // The detector's peaks, strongest first, as the driver would find them.
+            let mut peaks: Vec<Peak> = radar_model
                 .measure(&snap, &mut rng_radar)
                 .into_iter()
-                .filter(|t| (radar_driver.range_start_m..=radar_driver.range_end_m).contains(&t.distance_m))
+                .map(|t| Peak { distance_m: t.distance_m, strength: t.amplitude / 100.0, amplitude: t.amplitude })
                 .collect();
-            targets.sort_by(|a, b| b.amplitude.total_cmp(&a.amplitude));
-            let mut d = RadarDetections {
-                header: s_radar.header(now, now),
-                mount: ipc_types::Pose2D {
-                    x: radar_driver.mount_x_m,
-                    y: radar_driver.mount_y_m,
-                    yaw: radar_driver.mount_yaw_deg.to_radians(),
-                },
-                fov_rad: radar_driver.fov_deg.to_radians(),
-                range_min_m: radar_driver.range_start_m,
-                range_max_m: radar_driver.range_end_m,
-                ..RadarDetections::default()
-            };
-            for (slot, t) in d.peaks.iter_mut().zip(&targets) {
-                *slot = RadarPeak { distance_m: t.distance_m, strength: t.amplitude / 100.0 };
-            }
-            d.count = targets.len().min(d.peaks.len()) as u32;
+            peaks.sort_by(|a, b| b.amplitude.total_cmp(&a.amplitude));
+            let mut d = radar_driver.detections(&peaks, now);
+            d.header = s_radar.header(now, now);
             est.on_radar(&d);
             wd.on_sensor(WatchedInput::Radar, now);
         }
@@ -312,12 +295,8 @@ pub fn simulate(
         }
         tick += 1;
     }
-    rec.health.push(Health {
-        header: s_health.header(EPOCH_NS + tick * PHYSICS_DT_NS, 0),
-        service: Producer::Watchdog.code(),
-        counters: wd.counters,
-        ..Health::default()
-    });
+    // The last counters, for the report.
+    rec.health.push(watchdog_health(&mut s_health, EPOCH_NS + tick * PHYSICS_DT_NS, &wd));
     let outcome = Outcome {
         reached: reached.is_some(),
         time_to_goal_s: reached,

@@ -9,7 +9,7 @@ use ipc_types::{
     stale,
 };
 use safenav_runtime::exit;
-use safenav_runtime::ipc::{Domain, Ipc};
+use safenav_runtime::ipc::{Domain, Ipc, Subscriber};
 use safenav_runtime::shutdown::Shutdown;
 use safenav_sim::scenario::Scenario;
 use serde_json::json;
@@ -171,16 +171,24 @@ pub fn run(args: &RunArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::erro
     let mut report = build_report(&scenario, &rec, &outcome, &restarts, &cpu);
     report["recording"] = crate::recording::for_report(tape.finish(), &out.join("recording.mcap"), &rec);
     report["plots"] = crate::plots::for_report(&scenario, &rec, &out);
-    std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&report)?)?;
-    std::fs::write(out.join("report.md"), report_markdown(&report))?;
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        println!("{}", report_markdown(&report));
-        println!("run folder: {}", out.display());
-    }
+    write_report(args, out.as_ref(), &report)?;
     // Ctrl-C is the user's choice, not a failure; a run that missed its goal is.
     Ok(if outcome.interrupted || outcome.reached { exit::OK } else { exit::FAILURE })
+}
+
+/// report.json and report.md into the run folder, and one of them to stdout.
+fn write_report(args: &RunArgs, out: &Path, report: &serde_json::Value) -> std::io::Result<()> {
+    let json = serde_json::to_string_pretty(report)?;
+    std::fs::write(out.join("report.json"), &json)?;
+    let md = report_markdown(report);
+    std::fs::write(out.join("report.md"), &md)?;
+    if args.json {
+        println!("{json}");
+    } else {
+        println!("{md}");
+        println!("run folder: {}", out.display());
+    }
+    Ok(())
 }
 
 /// `--fast`: the in-process pipeline on simulated time ([`crate::fast`]), same report.
@@ -217,14 +225,7 @@ fn run_fast(args: &RunArgs, sc: &Scenario, out: &Path) -> Result<i32, Box<dyn st
     }
     let mut report = build_report(sc, &rec, &outcome, &Default::default(), &[]);
     report["plots"] = crate::plots::for_report(sc, &rec, out);
-    std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&report)?)?;
-    std::fs::write(out.join("report.md"), report_markdown(&report))?;
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        println!("{}", report_markdown(&report));
-        println!("run folder: {}", out.display());
-    }
+    write_report(args, out, &report)?;
     Ok(if outcome.reached { exit::OK } else { exit::FAILURE })
 }
 
@@ -254,6 +255,19 @@ pub struct Outcome {
     pub duration_s: f64,
 }
 
+/// Takes what arrived on `sub`: recorded, then handed to `keep`. A receive error (a
+/// rejected message is logged by the subscriber) costs that message, not the run.
+fn drain<M: ipc_types::topics::Message + crate::json::ToJson>(
+    sub: &Subscriber<M>,
+    tape: &mut crate::recording::Tape,
+    mut keep: impl FnMut(&M),
+) {
+    let _ = sub.receive_each(|m| {
+        tape.record(m);
+        keep(m);
+    });
+}
+
 // The run's whole state, each piece its own argument.
 #[allow(clippy::too_many_arguments)]
 fn supervise(
@@ -281,36 +295,16 @@ fn supervise(
     let start = Instant::now();
     let mut last_progress = Instant::now();
     loop {
-        let _ = imu.receive_each(|m| tape.record(m));
-        let _ = radar.receive_each(|m| tape.record(m));
-        let _ = truth.receive_each(|m| {
-            rec.truth.push(*m);
-            tape.record(m)
-        });
-        let _ = states.receive_each(|m| {
-            rec.states.push(*m);
-            tape.record(m)
-        });
-        let _ = commands.receive_each(|m| {
-            rec.commands.push(*m);
-            tape.record(m)
-        });
-        let _ = safety.receive_each(|m| {
-            rec.safety.push(*m);
-            tape.record(m)
-        });
-        let _ = health.receive_each(|m| {
-            rec.health.push(*m);
-            tape.record(m)
-        });
-        let _ = applied.receive_each(|m| {
-            rec.applied.push(*m);
-            tape.record(m)
-        });
-        let _ = lidar.receive_each(|m| {
-            rec.push_scan(m);
-            tape.record(m)
-        });
+        // Everything goes on the tape; what the report needs also into the record.
+        drain(&imu, tape, |_| {});
+        drain(&radar, tape, |_| {});
+        drain(&truth, tape, |m| rec.truth.push(*m));
+        drain(&states, tape, |m| rec.states.push(*m));
+        drain(&commands, tape, |m| rec.commands.push(*m));
+        drain(&safety, tape, |m| rec.safety.push(*m));
+        drain(&health, tape, |m| rec.health.push(*m));
+        drain(&applied, tape, |m| rec.applied.push(*m));
+        drain(&lidar, tape, |m| rec.push_scan(m));
         // Restart what crashed, as systemd's Restart=always would; the simulator ending
         // cleanly means the scenario's time is up.
         let mut scenario_over = false;
