@@ -137,6 +137,16 @@ pub fn is_moving(a: &AppliedMotion) -> bool {
 /// After a fault injected at `fault_ns`: the stamp of the last command before it, and the
 /// stamp of the first zero the base applied after that command. Panics with the logs if
 /// there is none.
+/// Waits until the watchdog reports `reason` and the base has applied a zero after
+/// `fault_ns` (the verdict and the zero travel on separate topics: both must have arrived);
+/// the zero's stamp, or `None` on timeout.
+pub fn until_stopped_for(o: &mut Observer, timeout: Duration, reason: StopReason, fault_ns: u64) -> Option<u64> {
+    let done = o.until(timeout, |o| {
+        o.last_safety().is_some_and(|s| mode_of(s).1 == Some(reason)) && first_zero_after(o, fault_ns).is_some()
+    });
+    if done { first_zero_after(o, fault_ns) } else { None }
+}
+
 /// Stamp of the first zero the base applied after `fault_ns`, if it has arrived yet.
 pub fn first_zero_after(o: &Observer, fault_ns: u64) -> Option<u64> {
     o.applied_log.iter().filter(|a| a.header.stamp_ns > fault_ns && !is_moving(a)).map(|a| a.header.stamp_ns).min()

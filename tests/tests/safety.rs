@@ -8,7 +8,8 @@
 
 use ipc_types::{GateReason, SafetyMode, StopReason, now_ns};
 use safenav_runtime::summary::Summary;
-use safenav_tests::stack::{Stack, first_zero_after, is_moving, mode_of, stale_motion, stop_after};
+use safenav_tests::harness::Child;
+use safenav_tests::stack::{Stack, is_moving, mode_of, stale_motion, stop_after, until_stopped_for};
 use std::sync::Mutex;
 use std::time::Duration;
 
@@ -132,42 +133,34 @@ fn a_late_nmpc_stops_the_robot() {
     assert!(counters[2] >= 5, "deadline misses counted: {counters:?}");
 }
 
-#[test]
-fn a_stale_estimate_stops_the_robot() {
-    let _s = serial();
+/// A live but hung input process (SIGSTOP: no exit to detect): the watchdog must stop the
+/// robot on the age of what it publishes within `budget_ns`, and let it move once it is
+/// fresh again.
+fn hung_input_stops(pick: fn(&Stack) -> &Child, reason: StopReason, budget_ns: u64, what: &str) {
     let stack = Stack::start();
     let mut o = stack.observer();
     let _nmpc = stack.nmpc(&[]);
     assert!(o.until_moving(UP), "{}", stack.logs());
-    // A hung EKF: alive (no exit to detect), its estimate just ages.
     let fault = now_ns();
-    stack.ekf.signal(libc::SIGSTOP);
-    // The verdict and the applied zero travel on separate topics: wait for both.
-    assert!(o.until(UP, |o| o.last_safety().is_some_and(|s| mode_of(s).1 == Some(StopReason::EstimateStale))
-        && first_zero_after(o, fault).is_some()));
-    let zero = first_zero_after(&o, fault).unwrap();
+    pick(&stack).signal(libc::SIGSTOP);
+    let zero = until_stopped_for(&mut o, UP, reason, fault)
+        .unwrap_or_else(|| panic!("no stop for {reason} after {what} hung\n{}", stack.logs()));
+    assert!(zero - fault <= budget_ns, "stopped {:.1} ms after {what} hung", (zero - fault) as f64 / 1e6);
+    pick(&stack).signal(libc::SIGCONT);
+    assert!(o.until_moving(UP), "no resume once {what} is fresh again");
+}
+
+#[test]
+fn a_stale_estimate_stops_the_robot() {
+    let _s = serial();
     // Max age 250 ms from the last estimate (≤ 100 ms before the fault), plus the 20 ms tick.
-    assert!(zero - fault <= 300 * MS, "stopped {:.1} ms after the EKF hung", (zero - fault) as f64 / 1e6);
-    stack.ekf.signal(libc::SIGCONT);
-    assert!(o.until_moving(UP), "no resume once the estimate is fresh again");
+    hung_input_stops(|s| &s.ekf, StopReason::EstimateStale, 300 * MS, "the EKF");
 }
 
 #[test]
 fn a_silent_sensor_stops_the_robot() {
     let _s = serial();
-    let stack = Stack::start();
-    let mut o = stack.observer();
-    let _nmpc = stack.nmpc(&[]);
-    assert!(o.until_moving(UP), "{}", stack.logs());
-    let fault = now_ns();
-    stack.imu.signal(libc::SIGSTOP);
-    // The verdict and the applied zero travel on separate topics: wait for both.
-    assert!(o.until(UP, |o| o.last_safety().is_some_and(|s| mode_of(s).1 == Some(StopReason::SensorStale))
-        && first_zero_after(o, fault).is_some()));
-    let zero = first_zero_after(&o, fault).unwrap();
-    assert!(zero - fault <= 150 * MS, "stopped {:.1} ms after the IMU went silent", (zero - fault) as f64 / 1e6);
-    stack.imu.signal(libc::SIGCONT);
-    assert!(o.until_moving(UP));
+    hung_input_stops(|s| &s.imu, StopReason::SensorStale, 150 * MS, "the IMU");
 }
 
 fn watchdog_fault(sig: i32) {
@@ -218,13 +211,8 @@ fn rogue_commands(args: &[&str], want: StopReason) {
     rogue_args.extend_from_slice(args);
     let fault = now_ns();
     let _rogue = stack.domain.spawn(&safenav_tests::harness::bin("standin"), &rogue_args);
-    assert!(
-        o.until(UP, |o| o.last_safety().is_some_and(|s| mode_of(s).1 == Some(want))
-            && first_zero_after(o, fault).is_some()),
-        "watchdog did not report {want} and the base did not stop\n{}",
-        stack.logs()
-    );
-    let zero = first_zero_after(&o, fault).unwrap();
+    let zero = until_stopped_for(&mut o, UP, want, fault)
+        .unwrap_or_else(|| panic!("watchdog did not report {want} and the base did not stop\n{}", stack.logs()));
     std::thread::sleep(Duration::from_millis(500));
     o.poll();
     assert!(!o.applied_log.iter().any(|a| a.header.stamp_ns > zero && is_moving(a)), "moved while bad commands flowed");
