@@ -27,10 +27,9 @@ use safenav_a121::protocol::{
     Command, LogMessage, Message, MessageReader, ProtocolError, Response, ResultInfo, RssVersion, SensorConfig,
     decode_iq,
 };
-use safenav_runtime::config;
 use safenav_runtime::exit;
 use safenav_runtime::ipc::Publisher;
-use safenav_runtime::service::{CommonArgs, Runtime};
+use safenav_runtime::service::{CommonArgs, Runtime, start_service};
 use serialport::SerialPort;
 use std::collections::VecDeque;
 use std::convert::Infallible;
@@ -85,19 +84,9 @@ enum LinkError {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    let cfg = match config::load::<A121Config>(args.common.config.as_deref()) {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("safenav-a121: {e}");
-            return ExitCode::from(exit::CONFIG as u8);
-        }
-    };
-    let mut rt = match Runtime::start(Producer::Radar, &args.common) {
-        Ok(rt) => rt,
-        Err(e) => {
-            eprintln!("safenav-a121: {e}");
-            return ExitCode::from(e.exit_code() as u8);
-        }
+    let (cfg, mut rt) = match start_service::<A121Config>("safenav-a121", Producer::Radar, &args.common) {
+        Ok(started) => started,
+        Err(code) => return code,
     };
     let publisher = match rt.ipc().publisher::<RadarDetections>(Producer::Radar) {
         Ok(p) => p,
@@ -111,11 +100,8 @@ fn main() -> ExitCode {
     let mut driver = Driver { rt, cfg, detector, publisher, device: args.device, damaged: 0, saturated: 0 };
     driver.run();
     // `run` returns only on SIGTERM / SIGINT.
-    let signal = driver.rt.shutdown_requested().unwrap_or(SIGTERM);
-    ExitCode::from(driver.rt.finish(Ok(safenav_runtime::service::Exit::Signal(signal))) as u8)
+    ExitCode::from(driver.rt.finish_signalled() as u8)
 }
-
-const SIGTERM: i32 = 15;
 
 /// A message (or what was wrong with the bytes) and the `CLOCK_MONOTONIC` time its last
 /// byte arrived.

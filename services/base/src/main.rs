@@ -4,10 +4,8 @@ use clap::Parser;
 use iceoryx2::prelude::*;
 use ipc_types::{AppliedMotion, ControlCommand, GateReason, Producer, SafetyState, now_ns};
 use safenav_base::{BaseConfig, Inputs, Motion, MotorBackend, applied_message, backend, gate};
-use safenav_runtime::config;
-use safenav_runtime::exit;
 use safenav_runtime::ipc::{IpcError, Publisher};
-use safenav_runtime::service::{CommonArgs, Exit, Runtime, Stats, Timer};
+use safenav_runtime::service::{CommonArgs, Exit, Runtime, Stats, Timer, start_service};
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -24,19 +22,9 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    let cfg = match config::load::<BaseConfig>(args.common.config.as_deref()) {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("safenav-base: {e}");
-            return ExitCode::from(exit::CONFIG as u8);
-        }
-    };
-    let mut rt = match Runtime::start(Producer::Base, &args.common) {
-        Ok(rt) => rt,
-        Err(e) => {
-            eprintln!("safenav-base: {e}");
-            return ExitCode::from(e.exit_code() as u8);
-        }
+    let (cfg, mut rt) = match start_service::<BaseConfig>("safenav-base", Producer::Base, &args.common) {
+        Ok(started) => started,
+        Err(code) => return code,
     };
     let result = run(&mut rt, &cfg);
     ExitCode::from(rt.finish(result) as u8)

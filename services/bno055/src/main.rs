@@ -15,10 +15,9 @@ use clap::Parser;
 use ipc_types::{HealthState, ImuSample, Producer, Validate, now_ns};
 use safenav_bno055::Bno055Config;
 use safenav_bno055::protocol::{self as p, Burst, Response, Status, encode_read, encode_write, parse_response, reg};
-use safenav_runtime::config;
 use safenav_runtime::exit;
 use safenav_runtime::ipc::Publisher;
-use safenav_runtime::service::{CommonArgs, Exit, Runtime};
+use safenav_runtime::service::{CommonArgs, Runtime, start_service};
 use serialport::SerialPort;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -60,19 +59,9 @@ enum LinkError {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    let cfg = match config::load::<Bno055Config>(args.common.config.as_deref()) {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("safenav-bno055: {e}");
-            return ExitCode::from(exit::CONFIG as u8);
-        }
-    };
-    let mut rt = match Runtime::start(Producer::Imu, &args.common) {
-        Ok(rt) => rt,
-        Err(e) => {
-            eprintln!("safenav-bno055: {e}");
-            return ExitCode::from(e.exit_code() as u8);
-        }
+    let (cfg, mut rt) = match start_service::<Bno055Config>("safenav-bno055", Producer::Imu, &args.common) {
+        Ok(started) => started,
+        Err(code) => return code,
     };
     let publisher = match rt.ipc().publisher::<ImuSample>(Producer::Imu) {
         Ok(p) => p,
@@ -84,8 +73,8 @@ fn main() -> ExitCode {
     rt.ready();
     let mut d = Driver { rt, cfg, publisher, device: args.device };
     d.run();
-    let signal = d.rt.shutdown_requested().unwrap_or(15);
-    ExitCode::from(d.rt.finish(Ok(Exit::Signal(signal))) as u8)
+    // `run` returns only on SIGTERM / SIGINT.
+    ExitCode::from(d.rt.finish_signalled() as u8)
 }
 
 struct Driver {

@@ -15,10 +15,8 @@ use iceoryx2::prelude::*;
 use ipc_types::{AppliedMotion, ImuSample, LidarScan, Producer, RadarDetections, StateEstimate, now_ns};
 use safenav_ekf::config::EkfConfig;
 use safenav_ekf::estimator::Estimator;
-use safenav_runtime::config;
-use safenav_runtime::exit;
 use safenav_runtime::ipc::{IpcError, Publisher};
-use safenav_runtime::service::{CommonArgs, Exit, Runtime, Stats};
+use safenav_runtime::service::{CommonArgs, Exit, Runtime, Stats, start_service};
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -35,19 +33,9 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    let cfg = match config::load::<EkfConfig>(args.common.config.as_deref()) {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("safenav-ekf: {e}");
-            return ExitCode::from(exit::CONFIG as u8);
-        }
-    };
-    let mut rt = match Runtime::start(Producer::Ekf, &args.common) {
-        Ok(rt) => rt,
-        Err(e) => {
-            eprintln!("safenav-ekf: {e}");
-            return ExitCode::from(e.exit_code() as u8);
-        }
+    let (cfg, mut rt) = match start_service::<EkfConfig>("safenav-ekf", Producer::Ekf, &args.common) {
+        Ok(started) => started,
+        Err(code) => return code,
     };
     let result = run(&mut rt, cfg);
     ExitCode::from(rt.finish(result) as u8)

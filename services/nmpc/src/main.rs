@@ -5,10 +5,8 @@ use iceoryx2::prelude::*;
 use ipc_types::{ControlCommand, HealthState, MAX_TRACKS, Producer, SolverStatus, StateEstimate, now_ns};
 use safenav_nmpc::service::{Counters, control_step, fill_command};
 use safenav_nmpc::{Controller, NmpcConfig};
-use safenav_runtime::config;
-use safenav_runtime::exit;
 use safenav_runtime::ipc::IpcError;
-use safenav_runtime::service::{CommonArgs, Exit, Runtime};
+use safenav_runtime::service::{CommonArgs, Exit, Runtime, start_service};
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -25,19 +23,9 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    let cfg = match config::load::<NmpcConfig>(args.common.config.as_deref()) {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("safenav-nmpc: {e}");
-            return ExitCode::from(exit::CONFIG as u8);
-        }
-    };
-    let mut rt = match Runtime::start(Producer::Nmpc, &args.common) {
-        Ok(rt) => rt,
-        Err(e) => {
-            eprintln!("safenav-nmpc: {e}");
-            return ExitCode::from(e.exit_code() as u8);
-        }
+    let (cfg, mut rt) = match start_service::<NmpcConfig>("safenav-nmpc", Producer::Nmpc, &args.common) {
+        Ok(started) => started,
+        Err(code) => return code,
     };
     let result = run(&mut rt, cfg);
     ExitCode::from(rt.finish(result) as u8)

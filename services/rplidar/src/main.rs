@@ -16,10 +16,9 @@ use safenav_rplidar::protocol::{
     self as p, Capsule, Descriptor, ExpressDecoder, Health, HealthStatus, Info, Node, NodeStream, cmd, encode_request,
 };
 use safenav_rplidar::scan::{Assembler, RplidarConfig, ScanMode};
-use safenav_runtime::config;
 use safenav_runtime::exit;
 use safenav_runtime::ipc::Publisher;
-use safenav_runtime::service::{CommonArgs, Runtime};
+use safenav_runtime::service::{CommonArgs, Runtime, start_service};
 use serialport::SerialPort;
 use std::io::Write;
 use std::path::PathBuf;
@@ -57,19 +56,9 @@ enum LinkError {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    let cfg = match config::load::<RplidarConfig>(args.common.config.as_deref()) {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("safenav-rplidar: {e}");
-            return ExitCode::from(exit::CONFIG as u8);
-        }
-    };
-    let mut rt = match Runtime::start(Producer::Lidar, &args.common) {
-        Ok(rt) => rt,
-        Err(e) => {
-            eprintln!("safenav-rplidar: {e}");
-            return ExitCode::from(e.exit_code() as u8);
-        }
+    let (cfg, mut rt) = match start_service::<RplidarConfig>("safenav-rplidar", Producer::Lidar, &args.common) {
+        Ok(started) => started,
+        Err(code) => return code,
     };
     let publisher = match rt.ipc().publisher::<LidarScan>(Producer::Lidar) {
         Ok(p) => p,
@@ -82,12 +71,7 @@ fn main() -> ExitCode {
     let mut driver = Driver { rt, cfg, publisher, device: args.device };
     driver.run();
     // `run` returns only on SIGTERM / SIGINT.
-    let signal = driver.rt.shutdown_requested().unwrap_or(libc_sigterm());
-    ExitCode::from(driver.rt.finish(Ok(safenav_runtime::service::Exit::Signal(signal))) as u8)
-}
-
-const fn libc_sigterm() -> i32 {
-    15
+    ExitCode::from(driver.rt.finish_signalled() as u8)
 }
 
 struct Driver {

@@ -20,6 +20,7 @@ use crate::{logging, systemd};
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use ipc_types::{Health, HealthState, Producer};
+use signal_hook::consts::SIGTERM;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -155,6 +156,25 @@ pub struct Runtime {
     next_health: Instant,
     watchdog_period: Option<Duration>,
     next_watchdog: Instant,
+}
+
+/// A service's start, as every `main` begins: its config (`--config`, the defaults without
+/// one), then its runtime. On failure the reason is on stderr, prefixed with `bin`, and the
+/// error is the exit code to return (78 for a bad config, 69 without iceoryx2, …).
+pub fn start_service<C: crate::config::Config>(
+    bin: &str,
+    producer: Producer,
+    args: &CommonArgs,
+) -> Result<(C, Runtime), std::process::ExitCode> {
+    let cfg = crate::config::load::<C>(args.config.as_deref()).map_err(|e| {
+        eprintln!("{bin}: {e}");
+        std::process::ExitCode::from(crate::exit::CONFIG as u8)
+    })?;
+    let rt = Runtime::start(producer, args).map_err(|e| {
+        eprintln!("{bin}: {e}");
+        std::process::ExitCode::from(e.exit_code() as u8)
+    })?;
+    Ok((cfg, rt))
 }
 
 impl Runtime {
@@ -349,6 +369,13 @@ impl Runtime {
         }
         self.stats.error(error.to_string());
         self.set_state(HealthState::Error);
+    }
+
+    /// [`Runtime::finish`] for a loop that returns only when a signal asked it to (the
+    /// drivers' reconnect loops): SIGTERM if the signal went unrecorded.
+    pub fn finish_signalled(self) -> i32 {
+        let signal = self.shutdown_requested().unwrap_or(SIGTERM);
+        self.finish(Ok(Exit::Signal(signal)))
     }
 
     /// Final health (`Stopping`), `STOPPING=1`, and the exit code for `main`.

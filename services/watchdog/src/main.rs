@@ -7,10 +7,8 @@ use ipc_types::{
     ControlCommand, Health, ImuSample, LidarScan, Producer, RadarDetections, SafetyMode, SafetyState, StateEstimate,
     WatchedInput, now_ns,
 };
-use safenav_runtime::config;
-use safenav_runtime::exit;
 use safenav_runtime::ipc::{IpcError, Publisher, Received, Subscriber};
-use safenav_runtime::service::{CommonArgs, Exit, Runtime, Stats};
+use safenav_runtime::service::{CommonArgs, Exit, Runtime, Stats, start_service};
 use safenav_watchdog::procmon::ProcessMonitor;
 use safenav_watchdog::{Transition, Watchdog, WatchdogConfig};
 use std::process::ExitCode;
@@ -29,19 +27,9 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    let cfg = match config::load::<WatchdogConfig>(args.common.config.as_deref()) {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("safenav-watchdog: {e}");
-            return ExitCode::from(exit::CONFIG as u8);
-        }
-    };
-    let mut rt = match Runtime::start(Producer::Watchdog, &args.common) {
-        Ok(rt) => rt,
-        Err(e) => {
-            eprintln!("safenav-watchdog: {e}");
-            return ExitCode::from(e.exit_code() as u8);
-        }
+    let (cfg, mut rt) = match start_service::<WatchdogConfig>("safenav-watchdog", Producer::Watchdog, &args.common) {
+        Ok(started) => started,
+        Err(code) => return code,
     };
     let result = run(&mut rt, cfg);
     ExitCode::from(rt.finish(result) as u8)
