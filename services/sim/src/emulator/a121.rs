@@ -14,7 +14,7 @@
 //! error"}`, stops the stream and fails setup/start while it lasts; a reboot loses all state; unplug closes the
 //! pty (and reboots: the module loses power).
 
-use super::{Fault, FaultKind, PtyLink, active, byte_budget};
+use super::{DeviceLink, Fault, FaultKind, active, byte_budget};
 use crate::radar::RadarTarget;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal};
@@ -323,91 +323,47 @@ pub fn run(
     stop: &dyn Fn() -> bool,
 ) -> std::io::Result<()> {
     let mut device = Device::new(cfg);
-    let mut pty = Some(PtyLink::open(link)?);
-    tracing::info!(link = %link.display(), "a121 emulator ready");
-    let mut budget = 0.0f64;
+    let mut port = DeviceLink::open("a121", link, faults, 0x0a12_1fa1)?;
     let mut last = clock();
-    let mut rebooted: Vec<bool> = faults.iter().map(|_| false).collect();
-    // Faults hit random bytes, so they land on headers and payloads alike.
-    let mut rng = rand::rngs::StdRng::seed_from_u64(0x0a12_1fa1);
     let mut buf = [0u8; 512];
     while !stop() {
         let now = clock();
         let dt = (now - last).max(0.0);
         last = now;
-        apply_device_faults(&mut device, faults, &mut rebooted, now);
-        if active(faults, FaultKind::Unplug, now) {
-            if pty.take().is_some() {
-                tracing::warn!("a121 emulator: unplugged");
-                device.reboot(now);
-            }
+        let turn = port.turn(now)?;
+        for _ in 0..turn.reboots {
+            device.reboot(now);
+        }
+        apply_device_error(&mut device, faults, now);
+        if turn.unplugged {
+            device.reboot(now);
+        }
+        if !turn.up {
             std::thread::sleep(Duration::from_millis(5));
             continue;
         }
-        let link_up = match pty.as_mut() {
-            Some(l) => l,
-            None => {
-                tracing::warn!("a121 emulator: plugged in again");
-                pty.insert(PtyLink::open(link)?)
-            }
-        };
-        match link_up.read_available(&mut buf) {
-            Ok(n) if n > 0 => device.input(&buf[..n], now),
-            Ok(_) => {}
-            Err(e) => tracing::debug!("a121 emulator read: {e}"),
+        let input = port.read(&mut buf);
+        if !input.is_empty() {
+            device.input(input, now);
         }
         device.generate(now, targets);
         // A real UART keeps sending while this process waits for the CPU: up to 100 ms of
         // link time carries over, more would be a burst no UART makes.
-        budget = (budget + byte_budget(device.baud, dt)).min(byte_budget(device.baud, 0.1).max(64.0));
-        let n = (budget as usize).min(device.pending());
-        if n > 0 {
-            budget -= n as f64;
-            let bytes = damage(device.take(n), faults, now, &mut rng);
-            if !bytes.is_empty()
-                && let Err(e) = link_up.write_all(&bytes)
-            {
-                tracing::debug!("a121 emulator write: {e}");
-            }
-        }
+        let cap = byte_budget(device.baud, 0.1).max(64.0);
+        port.send(now, dt, device.baud, cap, device.pending(), |n| device.take(n));
         std::thread::sleep(Duration::from_millis(2));
     }
     Ok(())
 }
 
-/// Reboots (once each) and the onset and end of device errors.
-fn apply_device_faults(device: &mut Device, faults: &[Fault], rebooted: &mut [bool], now: f64) {
-    for (i, f) in faults.iter().enumerate() {
-        if f.kind == FaultKind::Reboot && now >= f.at_s && !rebooted[i] {
-            rebooted[i] = true;
-            tracing::warn!("a121 emulator: reboot");
-            device.reboot(now);
-        }
-    }
+/// The onset and end of device errors.
+fn apply_device_error(device: &mut Device, faults: &[Fault], now: f64) {
     let failing = active(faults, FaultKind::DeviceError, now);
     if failing && !device.failing {
         tracing::warn!("a121 emulator: sensor error");
         device.fail(now);
     }
     device.failing = failing;
-}
-
-/// What the link does to bytes under the Stall, Corrupt and Drop faults.
-fn damage(mut bytes: Vec<u8>, faults: &[Fault], now: f64, rng: &mut impl Rng) -> Vec<u8> {
-    if active(faults, FaultKind::Stall, now) {
-        bytes.clear();
-    }
-    if active(faults, FaultKind::Corrupt, now) {
-        for b in bytes.iter_mut() {
-            if rng.random_ratio(1, 50) {
-                *b ^= 1 << rng.random_range(0..8);
-            }
-        }
-    }
-    if active(faults, FaultKind::Drop, now) {
-        bytes.retain(|_| !rng.random_ratio(1, 50));
-    }
-    bytes
 }
 
 #[cfg(test)]

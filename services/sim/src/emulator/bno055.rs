@@ -4,7 +4,7 @@
 //! now and then answer BUS_OVER_RUN, a reset is not acknowledged, and a frame whose bytes
 //! are spaced too far apart ends in RECEIVE_CHARACTER_TIMEOUT.
 
-use super::{Fault, FaultKind, PtyLink, active, byte_budget};
+use super::{DeviceLink, Fault, FaultKind, active};
 use crate::sensors::ImuReading;
 use rand::{Rng, SeedableRng};
 use safenav_bno055::protocol::{self as p, Burst, Frame, FrameParser, Status, Units, reg};
@@ -256,71 +256,32 @@ pub fn run(
 ) -> std::io::Result<()> {
     let baud = cfg.baud;
     let mut device = Device::new(cfg, clock());
-    let mut pty = Some(PtyLink::open(link)?);
-    tracing::info!(link = %link.display(), "bno055 emulator ready");
-    let mut rng = rand::rngs::StdRng::seed_from_u64(0x0b0_0055);
-    let mut rebooted: Vec<bool> = faults.iter().map(|_| false).collect();
-    let mut budget = 0.0f64;
+    let mut port = DeviceLink::open("bno055", link, faults, 0x0b0_0055)?;
     let mut last = clock();
     let mut buf = [0u8; 256];
     while !stop() {
         let now = clock();
         let dt = (now - last).max(0.0);
         last = now;
-        for (i, f) in faults.iter().enumerate() {
-            if f.kind == FaultKind::Reboot && now >= f.at_s && !rebooted[i] {
-                rebooted[i] = true;
-                tracing::warn!("bno055 emulator: reboot");
-                device = Device::new(Bno055Config { seed: rng.random(), ..Bno055Config::default() }, now);
-            }
+        let turn = port.turn(now)?;
+        for _ in 0..turn.reboots {
+            device = Device::new(Bno055Config { seed: port.rng.random(), ..Bno055Config::default() }, now);
         }
         device.failing = active(faults, FaultKind::DeviceError, now);
-        if active(faults, FaultKind::Unplug, now) {
-            if pty.take().is_some() {
-                tracing::warn!("bno055 emulator: unplugged");
-                device = Device::new(Bno055Config::default(), now);
-            }
+        if turn.unplugged {
+            device = Device::new(Bno055Config::default(), now);
+        }
+        if !turn.up {
             std::thread::sleep(Duration::from_millis(2));
             continue;
         }
-        let link_up = match pty.as_mut() {
-            Some(l) => l,
-            None => {
-                tracing::warn!("bno055 emulator: plugged in again");
-                pty.insert(PtyLink::open(link)?)
-            }
-        };
         let r = reading(now, dt);
         device.update(now, &r);
-        match link_up.read_available(&mut buf) {
-            Ok(n) if n > 0 => device.input(&buf[..n], now),
-            Ok(_) => {}
-            Err(e) => tracing::debug!("bno055 emulator read: {e}"),
+        let input = port.read(&mut buf);
+        if !input.is_empty() {
+            device.input(input, now);
         }
-        budget = (budget + byte_budget(baud, dt)).min(64.0);
-        let n = (budget as usize).min(device.pending());
-        if n > 0 {
-            budget -= n as f64;
-            let mut bytes = device.take(n);
-            if active(faults, FaultKind::Stall, now) {
-                bytes.clear();
-            }
-            if active(faults, FaultKind::Corrupt, now) {
-                for b in bytes.iter_mut() {
-                    if rng.random_ratio(1, 50) {
-                        *b ^= 1 << rng.random_range(0..8);
-                    }
-                }
-            }
-            if active(faults, FaultKind::Drop, now) {
-                bytes.retain(|_| !rng.random_ratio(1, 50));
-            }
-            if !bytes.is_empty()
-                && let Err(e) = link_up.write_all(&bytes)
-            {
-                tracing::debug!("bno055 emulator write: {e}");
-            }
-        }
+        port.send(now, dt, baud, 64.0, device.pending(), |n| device.take(n));
         std::thread::sleep(Duration::from_micros(500));
     }
     Ok(())

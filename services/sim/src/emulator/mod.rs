@@ -119,6 +119,130 @@ pub fn byte_budget(baud: u32, dt_s: f64) -> f64 {
     baud as f64 / 10.0 * dt_s
 }
 
+/// What happened to a device's link at the start of a loop turn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Turn {
+    /// Reboot faults that came due (each fires once).
+    pub reboots: usize,
+    /// The link was pulled just now: the device lost power.
+    pub unplugged: bool,
+    /// The link is there (reopened if it had been pulled).
+    pub up: bool,
+}
+
+/// The part of every emulator's loop that is about the link, not the device: the pty that
+/// goes away under an Unplug fault and comes back after it, one-shot reboots, and output
+/// paced at the baud rate and damaged by the Stall, Corrupt and Drop faults.
+pub struct DeviceLink<'a> {
+    name: &'static str,
+    path: &'a Path,
+    faults: &'a [Fault],
+    pty: Option<PtyLink>,
+    rebooted: Vec<bool>,
+    /// Faults hit random bytes: a fixed period could always land on the same byte of a
+    /// frame and never on its check bits.
+    pub rng: rand::rngs::StdRng,
+    budget: f64,
+}
+
+impl<'a> DeviceLink<'a> {
+    pub fn open(name: &'static str, path: &'a Path, faults: &'a [Fault], seed: u64) -> io::Result<Self> {
+        use rand::SeedableRng;
+        let pty = PtyLink::open(path)?;
+        tracing::info!(link = %path.display(), "{name} emulator ready");
+        Ok(Self {
+            name,
+            path,
+            faults,
+            pty: Some(pty),
+            rebooted: vec![false; faults.len()],
+            rng: rand::rngs::StdRng::seed_from_u64(seed),
+            budget: 0.0,
+        })
+    }
+
+    /// Reboots due at `now`, and the link's state under the Unplug fault.
+    pub fn turn(&mut self, now: f64) -> io::Result<Turn> {
+        let mut reboots = 0;
+        for (f, done) in self.faults.iter().zip(self.rebooted.iter_mut()) {
+            if f.kind == FaultKind::Reboot && now >= f.at_s && !*done {
+                *done = true;
+                tracing::warn!("{} emulator: reboot", self.name);
+                reboots += 1;
+            }
+        }
+        if active(self.faults, FaultKind::Unplug, now) {
+            let unplugged = self.pty.take().is_some();
+            if unplugged {
+                tracing::warn!("{} emulator: unplugged", self.name);
+            }
+            return Ok(Turn { reboots, unplugged, up: false });
+        }
+        if self.pty.is_none() {
+            tracing::warn!("{} emulator: plugged in again", self.name);
+            self.pty = Some(PtyLink::open(self.path)?);
+        }
+        Ok(Turn { reboots, unplugged: false, up: true })
+    }
+
+    /// What the client sent since the last turn (empty while unplugged).
+    pub fn read<'b>(&mut self, buf: &'b mut [u8]) -> &'b [u8] {
+        let n = match self.pty.as_mut().map(|p| p.read_available(buf)) {
+            Some(Ok(n)) => n,
+            Some(Err(e)) => {
+                tracing::debug!("{} emulator read: {e}", self.name);
+                0
+            }
+            None => 0,
+        };
+        &buf[..n]
+    }
+
+    /// Sends what `dt_s` of link time at `baud` carries (the unused budget saved up to
+    /// `cap` bytes) of the `pending` bytes `take` hands out, damaged as the faults say.
+    pub fn send(
+        &mut self,
+        now: f64,
+        dt_s: f64,
+        baud: u32,
+        cap: f64,
+        pending: usize,
+        take: impl FnOnce(usize) -> Vec<u8>,
+    ) {
+        self.budget = (self.budget + byte_budget(baud, dt_s)).min(cap);
+        let n = (self.budget as usize).min(pending);
+        if n == 0 {
+            return;
+        }
+        self.budget -= n as f64;
+        let bytes = damage(take(n), self.faults, now, &mut self.rng);
+        if !bytes.is_empty()
+            && let Some(pty) = self.pty.as_mut()
+            && let Err(e) = pty.write_all(&bytes)
+        {
+            tracing::debug!("{} emulator write: {e}", self.name);
+        }
+    }
+}
+
+/// What the link does to bytes under the Stall, Corrupt and Drop faults.
+fn damage(mut bytes: Vec<u8>, faults: &[Fault], now: f64, rng: &mut impl rand::Rng) -> Vec<u8> {
+    if active(faults, FaultKind::Stall, now) {
+        bytes.clear();
+    }
+    if active(faults, FaultKind::Corrupt, now) {
+        for b in bytes.iter_mut() {
+            if rng.random_ratio(1, 50) {
+                *b ^= 1 << rng.random_range(0..8);
+            }
+        }
+    }
+    if active(faults, FaultKind::Drop, now) {
+        bytes.retain(|_| !rng.random_ratio(1, 50));
+    }
+    bytes
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -3,8 +3,7 @@
 //! EXPRESS_SCAN (84-byte capsules) from a range function; silent while idle; output paced
 //! at 115200 baud.
 
-use super::{Fault, FaultKind, PtyLink, active, byte_budget};
-use rand::{Rng, SeedableRng};
+use super::{DeviceLink, Fault, FaultKind, active};
 use safenav_rplidar::protocol::{self as p, Capsule, Descriptor, Health, HealthStatus, Info, Node, SampleRate, cmd};
 use std::collections::VecDeque;
 use std::path::Path;
@@ -251,72 +250,31 @@ pub fn run(
 ) -> std::io::Result<()> {
     let baud = cfg.baud;
     let mut device = Device::new(cfg);
-    let mut pty = Some(PtyLink::open(link)?);
-    tracing::info!(link = %link.display(), "rplidar emulator ready");
-    let mut budget = 0.0f64;
+    let mut port = DeviceLink::open("rplidar", link, faults, 0x05af_e4a7)?;
     let mut last = clock();
-    let mut rebooted: Vec<bool> = faults.iter().map(|_| false).collect();
-    // Faults hit random bytes: a fixed period could always land on the same byte of a
-    // 5-byte node and never on its check bits.
-    let mut rng = rand::rngs::StdRng::seed_from_u64(0x05af_e4a7);
     let mut buf = [0u8; 512];
     while !stop() {
         let now = clock();
         let dt = (now - last).max(0.0);
         last = now;
-        for (i, f) in faults.iter().enumerate() {
-            if f.kind == FaultKind::Reboot && now >= f.at_s && !rebooted[i] {
-                rebooted[i] = true;
-                tracing::warn!("rplidar emulator: reboot");
-                device.reboot(now);
-            }
+        let turn = port.turn(now)?;
+        for _ in 0..turn.reboots {
+            device.reboot(now);
         }
         device.failing = active(faults, FaultKind::DeviceError, now);
-        if active(faults, FaultKind::Unplug, now) {
-            if pty.take().is_some() {
-                tracing::warn!("rplidar emulator: unplugged");
-                device.reboot(now);
-            }
+        if turn.unplugged {
+            device.reboot(now);
+        }
+        if !turn.up {
             std::thread::sleep(Duration::from_millis(5));
             continue;
         }
-        let link_up = match pty.as_mut() {
-            Some(l) => l,
-            None => {
-                tracing::warn!("rplidar emulator: plugged in again");
-                pty.insert(PtyLink::open(link)?)
-            }
-        };
-        match link_up.read_available(&mut buf) {
-            Ok(n) if n > 0 => device.input(&buf[..n], now),
-            Ok(_) => {}
-            Err(e) => tracing::debug!("rplidar emulator read: {e}"),
+        let input = port.read(&mut buf);
+        if !input.is_empty() {
+            device.input(input, now);
         }
         device.generate(now, measure);
-        budget = (budget + byte_budget(baud, dt)).min(256.0);
-        let n = (budget as usize).min(device.pending());
-        if n > 0 {
-            budget -= n as f64;
-            let mut bytes = device.take(n);
-            if active(faults, FaultKind::Stall, now) {
-                bytes.clear();
-            }
-            if active(faults, FaultKind::Corrupt, now) {
-                for b in bytes.iter_mut() {
-                    if rng.random_ratio(1, 50) {
-                        *b ^= 1 << rng.random_range(0..8);
-                    }
-                }
-            }
-            if active(faults, FaultKind::Drop, now) {
-                bytes.retain(|_| !rng.random_ratio(1, 50));
-            }
-            if !bytes.is_empty()
-                && let Err(e) = link_up.write_all(&bytes)
-            {
-                tracing::debug!("rplidar emulator write: {e}");
-            }
-        }
+        port.send(now, dt, baud, 256.0, device.pending(), |n| device.take(n));
         std::thread::sleep(Duration::from_millis(2));
     }
     Ok(())
