@@ -118,36 +118,6 @@ impl Default for ReferenceConfig {
     }
 }
 
-/// The reference replanner ([`crate::planner`]).
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct PlannerConfig {
-    /// Planned clearance beyond `d_safe` (m).
-    pub margin_m: f64,
-    /// Largest lateral slope of the planned detour.
-    pub slope: f64,
-    pub resolution_m: f64,
-    pub lookahead_m: f64,
-    /// Relative gain needed to switch the side an obstacle group is passed on.
-    pub hysteresis: f64,
-    /// Least radius (m) of the planned path's bends into valleys.
-    pub bend_radius_m: f64,
-}
-
-impl Default for PlannerConfig {
-    fn default() -> Self {
-        let p = PlannerSettings::default();
-        Self {
-            margin_m: p.margin_m,
-            slope: p.slope,
-            resolution_m: p.resolution_m,
-            lookahead_m: p.lookahead_m,
-            hysteresis: p.hysteresis,
-            bend_radius_m: p.bend_radius_m,
-        }
-    }
-}
-
 /// The SQP.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -212,7 +182,8 @@ pub struct NmpcConfig {
     pub cost: CostConfig,
     pub constraints: ConstraintConfig,
     pub reference: ReferenceConfig,
-    pub planner: PlannerConfig,
+    /// The reference replanner ([`crate::planner`]).
+    pub planner: PlannerSettings,
     pub solver: SolverConfig,
 }
 
@@ -261,15 +232,7 @@ impl NmpcConfig {
     }
 
     pub fn planner_settings(&self) -> PlannerSettings {
-        let p = &self.planner;
-        PlannerSettings {
-            margin_m: p.margin_m,
-            slope: p.slope,
-            resolution_m: p.resolution_m,
-            lookahead_m: p.lookahead_m,
-            hysteresis: p.hysteresis,
-            bend_radius_m: p.bend_radius_m,
-        }
+        self.planner
     }
 
     pub fn goal(&self) -> State {

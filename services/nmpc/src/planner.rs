@@ -23,9 +23,11 @@ use crate::reference::Polyline;
 /// Side assignments are enumerated exhaustively up to this many blocking groups.
 pub const MAX_ENUMERATED: usize = 8;
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// The replanner's settings: the `[planner]` section of the NMPC's config.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct PlannerSettings {
-    /// Inflation beyond `d_safe` of the planned offsets (m).
+    /// Planned clearance beyond `d_safe`: inflation of the planned offsets (m).
     pub margin_m: f64,
     /// Largest lateral slope `|de/ds|` of the planned offsets.
     pub slope: f64,
