@@ -14,7 +14,7 @@
 
 use safenav_nmpc::instance::{instance_json, solution_json};
 use safenav_nmpc::metrics::error_floor;
-use safenav_nmpc::problem::{Control, Potential, Problem, Solution, SqpSettings};
+use safenav_nmpc::problem::{Control, Potential, Problem, Solution};
 use safenav_nmpc::sim::{self, Scenario};
 use safenav_nmpc::{Controller, NmpcConfig, Sqp, State};
 use safenav_runtime::summary::Summary;
@@ -140,15 +140,7 @@ fn main() {
         Potential::Cutoff { distance_m } => distance_m,
         _ => f64::NAN,
     };
-    let settings = SqpSettings {
-        max_iterations: 300,
-        time_limit: Duration::from_secs(10),
-        step_tolerance: 1e-7,
-        qp_tolerance: 1e-8,
-        qp_max_iterations: 100,
-        ..SqpSettings::default()
-    };
-    let mut sqp = Sqp::new(settings);
+    let mut sqp = Sqp::new(safenav_nmpc::instance::converged_settings());
     let mut rti = Sqp::new(NmpcConfig::default().sqp_settings());
     let mut ours = Vec::new();
     let mut sol = Solution::with_horizon(40);
