@@ -24,14 +24,6 @@ use std::time::{Duration, Instant};
 const SERVICES: [&str; 7] = ["rplidar", "bno055", "a121", "ekf", "nmpc", "watchdog", "base"];
 const CONTROL_PATH: [&str; 4] = ["ekf", "nmpc", "watchdog", "base"];
 const DRIVERS: [&str; 3] = ["rplidar", "bno055", "a121"];
-/// The drivers open their device exclusively (TIOCEXCL). On the Pi the kernel drops that
-/// when a killed driver's descriptor closes; the simulator, though, keeps each pty's slave
-/// open, so the mode outlives the driver and its restarted instance (not root) gets EBUSY
-/// forever. The drivers' drop-in runs this first, as root, to do what the last close of a
-/// real device does.
-const UNEXCL: &str = "use Fcntl;\n\
-    sysopen(my $f, $ARGV[0], O_RDWR | O_NOCTTY | O_NONBLOCK) or exit 0;\n\
-    ioctl($f, 0x540D, 0) or die \"TIOCNXCL on $ARGV[0]: $!\\n\";\n";
 /// `WatchdogSec=` of the shipped units.
 const WATCHDOG_SEC: Duration = Duration::from_secs(2);
 
@@ -132,7 +124,6 @@ impl Machine {
             .replace("duration_s = 60.0", "duration_s = 600.0");
         assert!(scenario.contains("duration_s = 600.0"));
         std::fs::write(run.join("scenario.toml"), scenario).unwrap();
-        std::fs::write(run.join("unexcl.pl"), UNEXCL).unwrap();
         std::os::unix::fs::chown(run.join("scenario.toml"), Some(uid), Some(uid)).unwrap();
 
         let units = w.join("units");
@@ -168,11 +159,8 @@ impl Machine {
                  [Service]\nEnvironment=SAFENAV_DOMAIN={domain}\n"
             );
             if DRIVERS.contains(&s) {
-                // `+`: as root, to clear the pty's exclusive mode left by a killed driver
-                // (see UNEXCL below); `-`: the link may not be there yet.
                 conf += &format!(
-                    "ExecStartPre=-+/usr/bin/perl /run/safenav/unexcl.pl /run/safenav/sim/{s}\n\
-                     ExecStart=\nExecStart=/usr/local/bin/safenav-{s} --config /etc/safenav/{s}.toml \
+                    "ExecStart=\nExecStart=/usr/local/bin/safenav-{s} --config /etc/safenav/{s}.toml \
                      --device /run/safenav/sim/{s}\nDeviceAllow=char-pts rw\n"
                 );
             }

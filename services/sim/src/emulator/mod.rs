@@ -66,42 +66,78 @@ pub fn active(faults: &[Fault], kind: FaultKind, t: f64) -> bool {
 }
 
 /// A pty whose slave end is reachable at a stable symlink, like a udev name.
+///
+/// A tty keeps the exclusive mode a driver sets (TIOCEXCL) for as long as the tty exists,
+/// and a pty's exists while its master is open: a driver killed and restarted as an
+/// unprivileged user would get EBUSY forever. A real device's mode ends with its client's
+/// last close, so here the pty is replaced by a fresh one at the same link when the client
+/// leaves (the master then reads EIO, a hang-up). With no client attached what the device sends is
+/// lost, as on a UART with nothing plugged in.
 pub struct PtyLink {
     pub master: TTYPort,
-    /// Held open so the master never sees EIO while no client is attached.
-    _slave: TTYPort,
     link: PathBuf,
     slave_path: String,
+    /// A client had the slave open at the last read.
+    attached: bool,
+}
+
+/// No client has the slave open: the master reads EIO (serialport reports the hang-up
+/// its poll sees first as a broken pipe).
+fn no_client(e: &io::Error) -> bool {
+    e.raw_os_error() == Some(libc::EIO) || e.kind() == io::ErrorKind::BrokenPipe
 }
 
 impl PtyLink {
     /// Creates a pty in raw mode and points `link` at its slave.
     pub fn open(link: &Path) -> io::Result<Self> {
+        let (master, slave_path) = Self::pair(link)?;
+        Ok(Self { master, link: link.to_owned(), slave_path, attached: false })
+    }
+
+    fn pair(link: &Path) -> io::Result<(TTYPort, String)> {
         let (mut master, slave) = TTYPort::pair().map_err(|e| io::Error::other(format!("creating a pty: {e}")))?;
         master.set_timeout(Duration::from_millis(1)).map_err(|e| io::Error::other(e.to_string()))?;
         let slave_path = slave.name().ok_or_else(|| io::Error::other("pty without a slave name"))?;
+        drop(slave);
         let _ = std::fs::remove_file(link);
         std::os::unix::fs::symlink(&slave_path, link)?;
-        Ok(Self { master, _slave: slave, link: link.to_owned(), slave_path })
+        Ok((master, slave_path))
     }
 
     pub fn slave_path(&self) -> &str {
         &self.slave_path
     }
 
-    /// Reads what the client sent, without blocking for more than a millisecond.
+    /// Reads what the client sent, without blocking for more than a millisecond; when the
+    /// client has left, a fresh pty takes the link.
     pub fn read_available(&mut self, buf: &mut [u8]) -> io::Result<usize> {
         use std::io::Read;
         match self.master.read(buf) {
-            Ok(n) => Ok(n),
-            Err(e) if e.kind() == io::ErrorKind::TimedOut || e.kind() == io::ErrorKind::WouldBlock => Ok(0),
+            Ok(n) => {
+                self.attached = true;
+                Ok(n)
+            }
+            Err(e) if e.kind() == io::ErrorKind::TimedOut || e.kind() == io::ErrorKind::WouldBlock => {
+                self.attached = true;
+                Ok(0)
+            }
+            Err(e) if no_client(&e) => {
+                if std::mem::take(&mut self.attached) {
+                    (self.master, self.slave_path) = Self::pair(&self.link)?;
+                }
+                Ok(0)
+            }
             Err(e) => Err(e),
         }
     }
 
+    /// Sends to the client; with none attached the bytes are lost.
     pub fn write_all(&mut self, bytes: &[u8]) -> io::Result<()> {
         use std::io::Write;
-        self.master.write_all(bytes)
+        match self.master.write_all(bytes) {
+            Err(e) if no_client(&e) => Ok(()),
+            r => r,
+        }
     }
 }
 
@@ -246,6 +282,37 @@ fn damage(mut bytes: Vec<u8>, faults: &[Fault], now: f64, rng: &mut impl rand::R
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_client_that_leaves_leaves_a_fresh_pty_at_the_link() {
+        use std::io::{Read, Write};
+        let dir = std::env::temp_dir().join(format!("safenav-pty-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let link = dir.join("dev");
+        let mut pty = PtyLink::open(&link).unwrap();
+        let mut buf = [0u8; 8];
+        assert_eq!(pty.read_available(&mut buf).unwrap(), 0, "no client yet: nothing, no error");
+        let first = pty.slave_path().to_owned();
+        // A driver opens it the way the drivers do (serialport: exclusive), talks, dies.
+        let mut client =
+            serialport::new(link.to_string_lossy(), 115_200).timeout(Duration::from_millis(50)).open_native().unwrap();
+        client.write_all(b"hi").unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+        assert_eq!(pty.read_available(&mut buf).unwrap(), 2);
+        drop(client);
+        assert_eq!(pty.read_available(&mut buf).unwrap(), 0);
+        assert_ne!(pty.slave_path(), first, "the exclusive tty is gone with its client");
+        assert_eq!(std::fs::read_link(&link).unwrap().to_string_lossy(), pty.slave_path());
+        // The next client gets through and is heard.
+        let mut again =
+            serialport::new(link.to_string_lossy(), 115_200).timeout(Duration::from_millis(50)).open_native().unwrap();
+        pty.write_all(b"ok").unwrap();
+        let mut two = [0u8; 2];
+        again.read_exact(&mut two).unwrap();
+        assert_eq!(&two, b"ok");
+        drop(pty);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn faults_parse_and_name_what_is_wrong() {
