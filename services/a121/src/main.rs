@@ -21,8 +21,12 @@
 
 use clap::Parser;
 use ipc_types::{HealthState, Producer, RadarDetections, Validate, now_ns};
+use safenav_a121::clock::SensorClock;
 use safenav_a121::config::A121Config;
 use safenav_a121::detector::Detector;
+
+/// How fast the sensor's crystal may lag the host's (ppm): crystals hold ±50.
+const CLOCK_DRIFT_PPM: f64 = 100.0;
 use safenav_a121::protocol::{
     Command, LogMessage, Message, MessageReader, ProtocolError, Response, ResultInfo, RssVersion, SensorConfig,
     decode_iq,
@@ -97,7 +101,8 @@ fn main() -> ExitCode {
     };
     rt.ready();
     let detector = Detector::new(cfg.detector(), cfg.grid());
-    let mut driver = Driver { rt, cfg, detector, publisher, device: args.device, damaged: 0, saturated: 0 };
+    let clock = SensorClock::new(1_000_000, CLOCK_DRIFT_PPM);
+    let mut driver = Driver { rt, cfg, detector, publisher, device: args.device, damaged: 0, saturated: 0, clock };
     driver.run();
     // `run` returns only on SIGTERM / SIGINT.
     ExitCode::from(driver.rt.finish_signalled() as u8)
@@ -161,6 +166,8 @@ struct Driver {
     device: PathBuf,
     damaged: u64,
     saturated: u64,
+    /// The session's sensor clock (set at `get_system_info`): frame stamps from ticks.
+    clock: SensorClock,
 }
 
 impl Driver {
@@ -261,6 +268,8 @@ impl Driver {
             other => Err(other),
         })?;
         let version = RssVersion::parse(&info.rss_version)?;
+        // A new session may be a rebooted server: its ticks start again.
+        self.clock = SensorClock::new(info.ticks_per_second, CLOCK_DRIFT_PPM);
         if version <= (RssVersion { major: 0, minor: 2, patch: 0 }) || info.sensor != "a121" || info.sensor_count == 0 {
             let what = format!(
                 "{} with {} × {} (need a121-v0.2.1 or later, ≥ 1 a121)",
@@ -384,7 +393,8 @@ impl Driver {
         }
     }
 
-    /// One result: detect and publish. False if the frame was unusable.
+    /// One result that arrived at `stamp`: detect and publish, stamped with its
+    /// measurement time. False if the frame was unusable.
     fn on_frame(&mut self, info: &[Vec<ResultInfo>], payload: &[u8], stamp: u64) -> Result<bool, LinkError> {
         let Some(ri) = info.first().and_then(|g| g.first()) else {
             self.damaged(&"a result without result_info");
@@ -408,7 +418,9 @@ impl Driver {
         };
         match peaks {
             Ok(peaks) => {
-                self.publish(self.cfg.detections(&peaks, stamp));
+                let wire_ns = (self.cfg.frame_bytes() as f64 / self.cfg.link_bytes_per_second() * 1e9) as u64;
+                let acquired = self.clock.acquired(ri.tick, stamp, wire_ns);
+                self.publish(self.cfg.detections(&peaks, acquired));
                 Ok(true)
             }
             Err(e) => {
