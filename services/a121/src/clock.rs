@@ -8,6 +8,14 @@
 //! least delay bounds it best (as in NTP's minimum filter). The estimate may drift up by
 //! `drift_ppm` of the elapsed time, so a sensor crystal slower than the host's is followed,
 //! and is never later than what the current frame allows.
+//!
+//! A tick that disagrees with the arrival by more than [`PLAUSIBLE_NS`] (a digit damaged
+//! on the wire, yet still a number) is not believed: that frame gets its arrival time less
+//! the wire time, and the clock stays as it was. Three such frames in a row mean the
+//! sensor's clock itself restarted: the clock starts over from them.
+
+/// Largest disagreement between a tick and its frame's arrival that is believed (ns).
+pub const PLAUSIBLE_NS: i128 = 1_000_000_000;
 
 /// Maps sensor ticks (u32, wrapping) to host nanoseconds.
 #[derive(Debug, Clone)]
@@ -18,24 +26,39 @@ pub struct SensorClock {
     origin: Option<(i128, u64)>,
     /// The unwrapped tick count.
     last_tick: Option<u64>,
+    /// Implausible ticks in a row.
+    doubted: u32,
 }
 
 impl SensorClock {
     pub fn new(ticks_per_second: u64, drift_ppm: f64) -> Self {
-        Self { ticks_per_second: ticks_per_second.max(1), drift_ppm, origin: None, last_tick: None }
+        Self { ticks_per_second: ticks_per_second.max(1), drift_ppm, origin: None, last_tick: None, doubted: 0 }
     }
 
     /// Host time (ns) at which the frame stamped `tick` was measured, given that its last
     /// byte arrived at `arrived_ns` after `wire_ns` on the link.
     pub fn acquired(&mut self, tick: u32, arrived_ns: u64, wire_ns: u64) -> u64 {
+        let sent_ns = arrived_ns.saturating_sub(wire_ns);
         let ticks = match self.last_tick {
             // Forward by the wrapped difference: the tick counter wraps at 2³².
             Some(last) => last + (tick.wrapping_sub(last as u32)) as u64,
             None => tick as u64,
         };
-        self.last_tick = Some(ticks);
         let sensor_ns = (ticks as u128 * 1_000_000_000 / self.ticks_per_second as u128) as i128;
-        let bound = arrived_ns.saturating_sub(wire_ns) as i128 - sensor_ns;
+        if let Some((o, _)) = self.origin
+            && (o + sensor_ns - sent_ns as i128).abs() > PLAUSIBLE_NS
+        {
+            self.doubted += 1;
+            if self.doubted < 3 {
+                return sent_ns;
+            }
+            // The sensor's clock restarted: start over from this frame.
+            *self = Self::new(self.ticks_per_second, self.drift_ppm);
+            return self.acquired(tick, arrived_ns, wire_ns);
+        }
+        self.doubted = 0;
+        self.last_tick = Some(ticks);
+        let bound = sent_ns as i128 - sensor_ns;
         let origin = match self.origin {
             Some((o, set_ns)) => {
                 let drift = (arrived_ns.saturating_sub(set_ns) as f64 * self.drift_ppm * 1e-6) as i128;
@@ -72,6 +95,29 @@ mod tests {
         // After the first frames the least delay has been seen: the stamps are exact to
         // within the drift allowance.
         assert!(worst < MS / 10, "stamps off by up to {worst} ns");
+    }
+
+    #[test]
+    fn a_damaged_tick_is_not_believed_and_a_restarted_clock_is_followed() {
+        let mut c = SensorClock::new(1_000_000, 0.0);
+        let at = |k: u64| 1_000 * MS + k * 50 * MS;
+        for k in 0..10 {
+            assert_eq!(c.acquired((k * 50_000) as u32, at(k) + 30 * MS, 30 * MS), at(k));
+        }
+        // One tick with a digit changed: that frame falls back to arrival − wire time...
+        let damaged = c.acquired(900_000_000, at(10) + 35 * MS, 30 * MS);
+        assert_eq!(damaged, at(10) + 5 * MS);
+        // ...and the clock is as good as before for the next one.
+        assert_eq!(c.acquired(11 * 50_000, at(11) + 30 * MS, 30 * MS), at(11));
+        // The sensor rebooted: its ticks start again at 0. The first two such frames are
+        // doubted (stamped on arrival: 10 ms late here), the third starts the clock over,
+        // and from then on stamps are exact again, late arrival or not.
+        for k in 12..20u64 {
+            let late = if k == 14 { 0 } else { 10 * MS };
+            let stamp = c.acquired(((k - 12) * 50_000) as u32, at(k) + 30 * MS + late, 30 * MS);
+            let want = if k < 14 { at(k) + late } else { at(k) };
+            assert_eq!(stamp, want, "frame {k}");
+        }
     }
 
     #[test]
