@@ -16,6 +16,10 @@ pub struct RobotParams {
     pub actuator_lag_s: f64,
     /// Relative wheel speed noise σ (slip), e.g. 0.01 = 1 %.
     pub slip_sigma: f64,
+    /// Correlation time of the slip (s): a wheel slips for a while on a patch of floor,
+    /// not independently every physics step (which would be 200 Hz white noise on the
+    /// robot's speed, faster than any sensor's bandwidth).
+    pub slip_correlation_s: f64,
     /// A motor controller stops on its own when commands stop coming for this long (s).
     pub command_timeout_s: f64,
 }
@@ -28,6 +32,7 @@ impl Default for RobotParams {
             radius_m: 0.2,
             actuator_lag_s: 0.05,
             slip_sigma: 0.01,
+            slip_correlation_s: 0.2,
             command_timeout_s: 0.1,
         }
     }
@@ -43,6 +48,8 @@ pub struct Robot {
     pub v_mps: f64,
     pub accel_mps2: f64,
     pub omega_radps: f64,
+    /// Each wheel's current relative slip (Gauss–Markov, σ `slip_sigma`).
+    pub slip: [f64; 2],
 }
 
 impl Robot {
@@ -59,12 +66,16 @@ impl Robot {
         for k in 0..2 {
             self.wheels[k] += alpha * (target[k] - self.wheels[k]);
         }
-        let slip = |w: f64, rng: &mut dyn rand::RngCore| {
-            let n = Normal::new(0.0, p.slip_sigma.max(0.0)).map(|d| d.sample(rng)).unwrap_or(0.0);
-            w * (1.0 + n)
-        };
-        let l = slip(self.wheels[0], rng) * p.wheel_radius_m;
-        let r = slip(self.wheels[1], rng) * p.wheel_radius_m;
+        // First-order Gauss–Markov slip: stationary σ = slip_sigma, correlation time τ.
+        let tau = p.slip_correlation_s;
+        let keep = if tau > 0.0 { (-dt / tau).exp() } else { 0.0 };
+        let drive = p.slip_sigma.max(0.0) * (1.0 - keep * keep).sqrt();
+        for k in 0..2 {
+            let n = Normal::new(0.0, drive).map(|d| d.sample(rng)).unwrap_or(0.0);
+            self.slip[k] = keep * self.slip[k] + n;
+        }
+        let l = self.wheels[0] * (1.0 + self.slip[0]) * p.wheel_radius_m;
+        let r = self.wheels[1] * (1.0 + self.slip[1]) * p.wheel_radius_m;
         let v = (l + r) / 2.0;
         let w = (r - l) / p.wheel_base_m;
         self.accel_mps2 = (v - self.v_mps) / dt;

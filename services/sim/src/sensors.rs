@@ -70,6 +70,10 @@ pub struct ImuModel {
     /// Heading noise of the fused (NDOF) orientation (rad).
     pub sigma_yaw_rad: f64,
     walk: [f64; 3],
+    /// Sim time, forward speed and yaw at the previous reading, and the forward
+    /// acceleration and yaw rate then reported: see `averaged`.
+    last_motion: Option<(f64, f64, f64)>,
+    last_averages: (f64, f64),
 }
 
 impl Default for ImuModel {
@@ -83,6 +87,8 @@ impl Default for ImuModel {
             earth_field_tesla: [20e-6, 0.0, -40e-6],
             sigma_yaw_rad: 1.0f64.to_radians(),
             walk: [0.0; 3],
+            last_motion: None,
+            last_averages: (0.0, 0.0),
         }
     }
 }
@@ -107,6 +113,29 @@ fn gauss(rng: &mut impl Rng, sigma: f64) -> f64 {
 }
 
 impl ImuModel {
+    /// The forward acceleration and the yaw rate averaged since the previous reading, as
+    /// the sensor's low-pass filters deliver them (the BNO055's accelerometer bandwidth is
+    /// 62.5 Hz, its gyroscope's 32 Hz, at 100 Hz output). The physics step's own
+    /// derivatives carry the wheel-slip noise of one 5 ms step; sampling them every other
+    /// step aliases that noise into motion whose integral is not the robot's.
+    fn averaged(&mut self, snap: &Snapshot) -> (f64, f64) {
+        match self.last_motion {
+            Some((t, v, yaw)) if snap.t > t => {
+                let dt = snap.t - t;
+                let dyaw = (snap.robot.yaw - yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                    - std::f64::consts::PI;
+                self.last_averages = ((snap.v_mps - v) / dt, dyaw / dt);
+                self.last_motion = Some((snap.t, snap.v_mps, snap.robot.yaw));
+            }
+            Some(_) => {} // the same instant read again: the same reading
+            None => {
+                self.last_averages = (snap.accel_mps2, snap.omega_radps);
+                self.last_motion = Some((snap.t, snap.v_mps, snap.robot.yaw));
+            }
+        }
+        self.last_averages
+    }
+
     /// A reading at `snap`, `dt_s` after the previous one (for the bias random walk).
     pub fn measure(&mut self, snap: &Snapshot, dt_s: f64, rng: &mut impl Rng) -> ImuReading {
         if self.gyro_walk > 0.0 {
@@ -116,12 +145,13 @@ impl ImuModel {
         }
         // Specific force on a flat floor: forward acceleration, centripetal v·ω to the
         // left, and the floor's push against gravity.
-        let lin = [snap.accel_mps2, snap.v_mps * snap.omega_radps, 0.0];
+        let (forward, omega) = self.averaged(snap);
+        let lin = [forward, snap.v_mps * omega, 0.0];
         let mut accel = [lin[0], lin[1], G];
         for a in &mut accel {
             *a += gauss(rng, self.sigma_accel_mps2);
         }
-        let mut gyro = [0.0, 0.0, snap.omega_radps];
+        let mut gyro = [0.0, 0.0, omega];
         for k in 0..3 {
             gyro[k] += self.gyro_bias_radps[k] + self.walk[k] + gauss(rng, self.sigma_gyro_radps);
         }
@@ -183,5 +213,28 @@ mod tests {
         let r = m.measure(&snap, 0.01, &mut rng);
         assert_eq!(r.gyro_radps[2], 0.5);
         assert!((r.accel_mps2[1] - 0.075).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_reported_acceleration_integrates_to_the_speed_change() {
+        // A robot whose speed jitters every 5 ms physics step (wheel slip), read every
+        // 10 ms: the readings must add up to the speed change, not to the aliased sum of
+        // every other step's derivative.
+        let mut m = ImuModel { sigma_accel_mps2: 0.0, ..Default::default() };
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let mut snap = Snapshot::default();
+        let (mut integral, mut v) = (0.0, 0.0);
+        m.measure(&snap, 0.01, &mut rng);
+        for step in 1..=400 {
+            let v_new = 0.15 * (step as f64 / 400.0) + if step % 2 == 0 { 0.002 } else { -0.002 };
+            snap.t = step as f64 * 0.005;
+            snap.accel_mps2 = (v_new - v) / 0.005;
+            snap.v_mps = v_new;
+            v = v_new;
+            if step % 2 == 0 {
+                integral += m.measure(&snap, 0.01, &mut rng).linear_accel_mps2[0] * 0.01;
+            }
+        }
+        assert!((integral - v).abs() < 1e-9, "integral {integral} vs speed {v}");
     }
 }
