@@ -18,6 +18,10 @@ pub struct EkfConfig {
     pub radar_max_age_ms: u64,
     /// Zero-velocity updates once the applied command has been zero this long (s).
     pub zupt_after_s: f64,
+    /// Time constant of the base's wheel-speed response (s): the applied command reaches
+    /// the wheels through this first-order lag, so the filter compares its speed with the
+    /// lagged command, not with the step (0 = immediate).
+    pub actuator_lag_s: f64,
     pub filter: FilterNoise,
     pub tracker: TrackerConfig,
 }
@@ -31,6 +35,7 @@ impl Default for EkfConfig {
             lidar_max_age_ms: 400,
             radar_max_age_ms: 500,
             zupt_after_s: 0.3,
+            actuator_lag_s: 0.05,
             filter: FilterNoise::default(),
             tracker: TrackerConfig::default(),
         }
@@ -41,6 +46,9 @@ impl Config for EkfConfig {
     fn validate(&self) -> Result<(), Invalid> {
         if self.publish_period_ms == 0 || self.publish_period_ms > 100 {
             return Err(Invalid::new("publish_period_ms", "must be 1..=100 (at least 10 Hz)"));
+        }
+        if !(self.actuator_lag_s >= 0.0 && self.actuator_lag_s < 2.0) {
+            return Err(Invalid::new("actuator_lag_s", "must be 0..2 s"));
         }
         positive("filter.accel_mps2", self.filter.accel_mps2)?;
         positive("filter.gyro_radps", self.filter.gyro_radps)?;

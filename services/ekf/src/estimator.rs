@@ -22,12 +22,25 @@ struct Inputs {
     /// the sum of (sin, cos), of the offsets seen before the robot first moved. One heading
     /// sample carries the sensor's heading noise (≈1°); a second of them averages it down.
     offset_sum: [f64; 2],
+    /// How many headings went into `offset_sum`: its error (σ_yaw / √n) is common to
+    /// every later heading, so the filter cannot see it and the estimate adds it.
+    offset_count: u32,
     /// The robot has been commanded to move.
     moved: bool,
     /// Since when the applied command has been zero.
     zero_since_ns: Option<u64>,
+    /// The applied command as the wheels follow it (first-order lag).
+    command: Option<LaggedCommand>,
     /// The robot's recent poses (IMU rate), to place each LiDAR return at its own time.
     poses: VecDeque<(u64, Pose2D)>,
+}
+
+/// The applied (v, ω) seen through the base's first-order wheel-speed lag.
+#[derive(Debug, Clone, Copy)]
+struct LaggedCommand {
+    target: [f64; 2],
+    value: [f64; 2],
+    at_ns: u64,
 }
 
 /// How far back the pose history reaches: more than one LiDAR revolution.
@@ -66,8 +79,10 @@ impl Estimator {
                 radar_ns: 0,
                 lidar_coverage: Coverage { blind_start: 0.0, blind_width: 0.0, lidar_max_m: 12.0 },
                 offset_sum: [0.0; 2],
+                offset_count: 0,
                 moved: false,
                 zero_since_ns: None,
+                command: None,
                 poses: VecDeque::new(),
             },
             epoch_ns,
@@ -97,6 +112,7 @@ impl Estimator {
             let o = self.cfg.start[2].to_radians() - heading;
             self.inputs.offset_sum[0] += o.sin();
             self.inputs.offset_sum[1] += o.cos();
+            self.inputs.offset_count += 1;
         }
         let offset = self.inputs.offset_sum[0].atan2(self.inputs.offset_sum[1]);
         self.filter.update_yaw(heading + offset);
@@ -121,7 +137,20 @@ impl Estimator {
     }
 
     pub fn on_applied(&mut self, a: &AppliedMotion) {
-        self.filter.update_command(a.v_mps, a.omega_radps);
+        let t = a.header.stamp_ns;
+        let applied = [a.v_mps, a.omega_radps];
+        let c = self.inputs.command.get_or_insert(LaggedCommand { target: applied, value: applied, at_ns: t });
+        // What the wheels do now: the previous target, followed since the last message.
+        let dt = t.saturating_sub(c.at_ns) as f64 / 1e9;
+        let lag = self.cfg.actuator_lag_s;
+        let follow = if lag > 0.0 { 1.0 - (-dt / lag).exp() } else { 1.0 };
+        for k in 0..2 {
+            c.value[k] += follow * (c.target[k] - c.value[k]);
+        }
+        c.at_ns = t;
+        c.target = applied;
+        let [v, w] = c.value;
+        self.filter.update_command(v, w);
         if a.v_mps == 0.0 && a.omega_radps == 0.0 {
             self.inputs.zero_since_ns.get_or_insert(a.header.stamp_ns);
         } else {
@@ -188,10 +217,22 @@ impl Estimator {
         flags
     }
 
+    /// The robot filter predicted from its last IMU sample to `now`, so that an estimate
+    /// describes the robot at its own stamp (up to one IMU period later).
+    fn filter_at(&self, now: u64) -> RobotFilter {
+        let mut f = self.filter.clone();
+        if self.inputs.imu_ns > 0 && now > self.inputs.imu_ns {
+            f.predict((now - self.inputs.imu_ns) as f64 / 1e9);
+        }
+        f
+    }
+
     pub fn fill(&self, m: &mut StateEstimate, now: u64) {
-        let x = &self.filter.x;
+        let f = self.filter_at(now);
+        let x = &f.x;
         let (s, c) = x[TH].sin_cos();
-        m.pose = self.pose();
+        let robot = Pose2D { x: x[PX], y: x[PY], yaw: x[TH] };
+        m.pose = robot;
         m.velocity_world = [x[V] * c, x[V] * s];
         m.speed_mps = x[V];
         m.yaw_rate_radps = x[W];
@@ -200,11 +241,11 @@ impl Estimator {
         let idx = [PX, PY, TH, V, W];
         for (i, &a) in idx.iter().enumerate() {
             for (j, &b) in idx.iter().enumerate() {
-                m.covariance[i * 5 + j] = self.filter.p[(a, b)];
+                m.covariance[i * 5 + j] = f.p[(a, b)];
             }
         }
+        m.covariance[2 * 5 + 2] += self.cfg.filter.yaw_rad.powi(2) / self.inputs.offset_count.max(1) as f64;
         m.stale = self.stale_flags(now);
-        let robot = self.pose();
         let t_now = self.secs(now);
         let mut tracks: Vec<ObstacleTrack> = self
             .tracker

@@ -58,7 +58,7 @@ impl Default for FilterNoise {
             yaw_rad: 1.0f64.to_radians(),
             command_v_mps: 0.02,
             command_w_radps: 0.05,
-            jerk: 2.0,
+            jerk: 30.0,
             yaw_accel: 3.0,
             bias_walk: 1e-4,
             floor: 0.001,
