@@ -122,6 +122,30 @@ pub fn path_error_floor(reference: &[[f64; 2]], circles: &[([f64; 2], f64)], d_s
     if rms(&left) <= rms(&right) { left } else { right }
 }
 
+/// Normalised estimation error squared, `eᵀ P⁻¹ e`, of an error and its covariance
+/// (row-major n×n); `None` when `P` is not positive definite.
+pub fn nees<const N: usize>(err: [f64; N], cov: &[f64]) -> Option<f64> {
+    if cov.len() != N * N {
+        return None;
+    }
+    let p = nalgebra::SMatrix::<f64, N, N>::from_row_slice(cov);
+    let e = nalgebra::SVector::<f64, N>::from(err);
+    let y = p.cholesky()?.solve(&e);
+    Some(e.dot(&y))
+}
+
+/// The χ² distribution's quantile for `k` degrees of freedom at probability `p`.
+pub fn chi2_quantile(k: f64, p: f64) -> f64 {
+    use statrs::distribution::{ChiSquared, ContinuousCDF};
+    ChiSquared::new(k).map_or(f64::NAN, |d| d.inverse_cdf(p))
+}
+
+/// The two-sided 95 % band of the mean of `m` independent NEES values of `dof` each.
+pub fn mean_nees_band(dof: f64, m: usize) -> [f64; 2] {
+    let k = dof * m as f64;
+    [chi2_quantile(k, 0.025) / m as f64, chi2_quantile(k, 0.975) / m as f64]
+}
+
 /// Times the footprint touched an obstacle: entries into `clearance < robot_radius`.
 pub fn collisions(clearance: &[f64], robot_radius: f64) -> usize {
     let mut inside = false;
@@ -159,6 +183,27 @@ mod tests {
         let e = error_stats(&path_error(&reference, &driven, 101)).unwrap();
         assert!((e.mean - 0.2).abs() < 1e-9 && (e.rmse - 0.2).abs() < 1e-9);
         assert!(path_error(&reference, &driven[..1], 10).is_empty());
+    }
+
+    #[test]
+    fn nees_of_a_known_covariance() {
+        // Diagonal P = diag(4, 1): e = (2, 1) is one σ on each axis, NEES 2.
+        assert!((nees([2.0, 1.0], &[4.0, 0.0, 0.0, 1.0]).unwrap() - 2.0).abs() < 1e-12);
+        // Correlated: P = [[2, 1], [1, 2]], e = (1, 1): P⁻¹ e = (1/3, 1/3), NEES 2/3.
+        assert!((nees([1.0, 1.0], &[2.0, 1.0, 1.0, 2.0]).unwrap() - 2.0 / 3.0).abs() < 1e-12);
+        assert!(nees([1.0, 1.0], &[1.0, 2.0, 2.0, 1.0]).is_none(), "indefinite");
+        assert!(nees([1.0, 1.0], &[1.0]).is_none(), "wrong size");
+    }
+
+    #[test]
+    fn chi_square_quantiles_match_the_tables() {
+        // Tabulated: χ²(5) 2.5 % = 0.831, 97.5 % = 12.833; χ²(100) = 74.22 / 129.56.
+        assert!((chi2_quantile(5.0, 0.025) - 0.831).abs() < 1e-3);
+        assert!((chi2_quantile(5.0, 0.975) - 12.833).abs() < 1e-3);
+        assert!((chi2_quantile(100.0, 0.025) - 74.22).abs() < 0.01);
+        assert!((chi2_quantile(100.0, 0.975) - 129.56).abs() < 0.01);
+        let [lo, hi] = mean_nees_band(5.0, 20);
+        assert!(lo < 5.0 && hi > 5.0 && hi - lo < 3.0);
     }
 
     #[test]

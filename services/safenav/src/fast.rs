@@ -261,6 +261,7 @@ pub fn simulate(
                 reserved: [0; 4],
             };
             est.on_imu(&s);
+            rec.imu.push(s);
             wd.on_sensor(WatchedInput::Imu, now);
         }
         if ms.is_multiple_of(50) {

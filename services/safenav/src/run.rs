@@ -296,7 +296,7 @@ fn supervise(
     let mut last_progress = Instant::now();
     loop {
         // Everything goes on the tape; what the report needs also into the record.
-        drain(&imu, tape, |_| {});
+        drain(&imu, tape, |m| rec.imu.push(*m));
         drain(&radar, tape, |_| {});
         drain(&truth, tape, |m| rec.truth.push(*m));
         drain(&states, tape, |m| rec.states.push(*m));
@@ -431,7 +431,7 @@ fn build_report(
     let floor = evaluate::error_stats(&evaluate::path_error_floor(&reference, &circles, d_safe, n));
     let (mut pos, mut vel, mut blind_ekf, mut blind_lidar) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for s in rec.states.iter().filter(|s| s.stale & stale::ESTIMATE == 0) {
-        if let Some(t) = rec.truth_at(s.header.stamp_ns) {
+        if let Some(t) = rec.truth_interp(s.header.stamp_ns) {
             pos.push((s.pose.x - t.pose.x).hypot(s.pose.y - t.pose.y));
             vel.push((s.speed_mps - t.speed_mps).abs());
             let in_blind = t.min_range_bearing_rad < std::f64::consts::FRAC_PI_2 && t.min_range_m.is_finite();
@@ -452,6 +452,8 @@ fn build_report(
         }
     }
     let stats = |v: &[f64]| evaluate::error_stats(v).map(|e: ErrorStats| json!({"mean": e.mean, "sd": e.sd}));
+    let imu_only = imu_only_errors(sc, rec);
+    let nees = nees_report(rec);
     let solve_ms: Vec<f64> = rec.commands.iter().map(|c| c.solve_time_us as f64 / 1000.0).collect();
     let e2e_us: Vec<f64> =
         rec.commands.iter().map(|c| c.header.stamp_ns.saturating_sub(c.header.source_stamp_ns) as f64 / 1e3).collect();
@@ -488,7 +490,8 @@ fn build_report(
         "halts": halts,
         "estimation": {
             "position_error_m": stats(&pos),
-            "imu_only_position_error_m": null,
+            "imu_only_position_error_m": stats(&imu_only),
+            "nees": nees,
             "velocity_error_mps": stats(&vel),
             "blind_spot_range_error_m": {"ekf": stats(&blind_ekf), "lidar": stats(&blind_lidar)},
         },
@@ -504,6 +507,87 @@ fn build_report(
         "restarts": restarts,
         "cpu_percent": cpu.iter().map(|(n, c, _)| (*n, *c)).collect::<std::collections::BTreeMap<_, _>>(),
         "rss_mb": cpu.iter().map(|(n, _, r)| (*n, *r)).collect::<std::collections::BTreeMap<_, _>>(),
+    })
+}
+
+/// The paper's IMU-only dead reckoning, integrated from the recorded IMU samples of this
+/// same run, against the ground truth at each sample.
+fn imu_only_errors(sc: &Scenario, rec: &Record) -> Vec<f64> {
+    let mut dr = safenav_ekf::baseline::ImuDeadReckoning::new([sc.robot.start[0], sc.robot.start[1]]);
+    let start_yaw = sc.robot.start[2].to_radians();
+    rec.imu
+        .iter()
+        .filter_map(|s| {
+            dr.push(s, start_yaw);
+            rec.truth_interp(s.header.source_stamp_ns)
+                .map(|t| (dr.position[0] - t.pose.x).hypot(dr.position[1] - t.pose.y))
+        })
+        .collect()
+}
+
+/// NEES of the robot state against the ground truth: of the pose (x, y, yaw), the
+/// consistency figure, and of the whole published state (x, y, yaw, v, ω) with each
+/// component's own. Successive estimates (20 Hz) share most of their information, so the
+/// band for the average takes one estimate per second as the independent samples.
+///
+/// Speed and yaw rate are compared with 50 Hz ground truth; while the base steps its
+/// speed (3 m/s² for 50 ms) a few milliseconds of timing are worth many of their σ, so
+/// their NEES is reported, not taken as the consistency test.
+fn nees_report(rec: &Record) -> serde_json::Value {
+    let (mut pose, mut full, mut pose_1hz) = (Vec::new(), Vec::new(), Vec::new());
+    let mut component: [Vec<f64>; 5] = Default::default();
+    let mut next_s = f64::NEG_INFINITY;
+    for s in rec.states.iter().filter(|s| s.stale & stale::ESTIMATE == 0) {
+        let Some(t) = rec.truth_interp(s.header.stamp_ns) else { continue };
+        let e = [
+            s.pose.x - t.pose.x,
+            s.pose.y - t.pose.y,
+            safenav_ekf::filter::wrap(s.pose.yaw - t.pose.yaw),
+            s.speed_mps - t.speed_mps,
+            s.yaw_rate_radps - t.yaw_rate_radps,
+        ];
+        let c = &s.covariance;
+        let pose_cov = [c[0], c[1], c[2], c[5], c[6], c[7], c[10], c[11], c[12]];
+        let (Some(p), Some(n)) = (evaluate::nees([e[0], e[1], e[2]], &pose_cov), evaluate::nees(e, c)) else {
+            continue;
+        };
+        pose.push(p);
+        full.push(n);
+        for i in 0..5 {
+            component[i].push(e[i] * e[i] / c[i * 6]);
+        }
+        let at = rec.secs(s.header.stamp_ns);
+        if at >= next_s {
+            pose_1hz.push(p);
+            next_s = at + 1.0;
+        }
+    }
+    if pose.is_empty() {
+        return serde_json::Value::Null;
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let band = evaluate::mean_nees_band(3.0, pose_1hz.len());
+    let one = [evaluate::chi2_quantile(3.0, 0.025), evaluate::chi2_quantile(3.0, 0.975)];
+    let inside = pose.iter().filter(|&&n| n >= one[0] && n <= one[1]).count() as f64 / pose.len() as f64;
+    let m1 = mean(&pose_1hz);
+    json!({
+        "pose": {
+            "dof": 3,
+            "mean": mean(&pose),
+            "mean_1hz": m1,
+            "samples_1hz": pose_1hz.len(),
+            "band_95_of_mean_1hz": band,
+            "consistent": m1 >= band[0] && m1 <= band[1],
+            "fraction_inside_per_sample_band_95": inside,
+        },
+        "state": {
+            "dof": 5,
+            "mean": mean(&full),
+            "per_component_mean": {
+                "x": mean(&component[0]), "y": mean(&component[1]), "yaw": mean(&component[2]),
+                "v": mean(&component[3]), "omega": mean(&component[4]),
+            },
+        },
     })
 }
 
@@ -534,6 +618,18 @@ fn report_markdown(r: &serde_json::Value) -> String {
         f(&e["position_error_m"]["mean"]),
         f(&e["position_error_m"]["sd"])
     );
+    s += &format!(
+        "| IMU-only position error mean / SD (m) | {} / {} | | 6.4 / 5.13 |\n",
+        f(&e["imu_only_position_error_m"]["mean"]),
+        f(&e["imu_only_position_error_m"]["sd"])
+    );
+    s += &format!(
+        "| pose NEES (3 dof), 1 Hz mean [95 % band]; whole state (5 dof) | {} [{} – {}]; {} | | – |\n",
+        f(&e["nees"]["pose"]["mean_1hz"]),
+        f(&e["nees"]["pose"]["band_95_of_mean_1hz"][0]),
+        f(&e["nees"]["pose"]["band_95_of_mean_1hz"][1]),
+        f(&e["nees"]["state"]["mean"])
+    );
     s += &format!("| speed error mean (m/s) | {} | | 0.038 |\n", f(&e["velocity_error_mps"]["mean"]));
     s += &format!(
         "| blind-spot range error mean / SD (m) | EKF {} / {}, LiDAR {} / {} | | EKF 0.25 / 0.11, LiDAR 0.435 / 0.177 |\n",
@@ -556,4 +652,29 @@ fn report_markdown(r: &serde_json::Value) -> String {
     s += &crate::recording::markdown(&r["recording"]);
     s += &crate::plots::markdown(&r["plots"]);
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The report's estimation figures on a fast run of the paper's experiment: the pose
+    /// NEES inside its 95 % band, and the paper's IMU-only dead reckoning, integrated from
+    /// the same run's IMU samples, worse than the fused estimate.
+    #[test]
+    fn the_report_measures_consistency_and_the_imu_only_baseline() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/scenarios/experiment.toml");
+        let sc: Scenario = safenav_runtime::config::load(Some(&path)).unwrap();
+        let cfg = crate::fast::Configs::for_scenario(&sc).unwrap();
+        let (rec, outcome) = crate::fast::simulate(&sc, cfg, 30.0, |_, _| {});
+        let r = build_report(&sc, &rec, &outcome, &Default::default(), &[]);
+        let e = &r["estimation"];
+        let nees = &e["nees"]["pose"];
+        assert_eq!(nees["consistent"], true, "{nees}");
+        let fraction = nees["fraction_inside_per_sample_band_95"].as_f64().unwrap();
+        assert!(fraction > 0.85, "{nees}");
+        let fused = e["position_error_m"]["mean"].as_f64().unwrap();
+        let imu_only = e["imu_only_position_error_m"]["mean"].as_f64().unwrap();
+        assert!(imu_only > 2.0 * fused, "IMU only {imu_only:.3} m vs fused {fused:.3} m");
+    }
 }
