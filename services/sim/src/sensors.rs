@@ -63,6 +63,11 @@ pub struct ImuModel {
     pub sigma_mag_tesla: f64,
     /// Constant gyro bias (rad/s), e.g. an uncalibrated sensor.
     pub gyro_bias_radps: [f64; 3],
+    /// Constant accelerometer bias (m/s²) in x and y: what calibration leaves of the
+    /// BNO055's zero-g offset (±80 mg before it) and of the fusion's gravity removal. The
+    /// default, about 1 mg, is what makes the paper's IMU-only integration drift by metres
+    /// within a minute; an unbiased simulated IMU would hide the baseline's weakness.
+    pub accel_bias_mps2: [f64; 2],
     /// Gyro bias random walk (rad/s per √s); 0 = none.
     pub gyro_walk: f64,
     /// Earth's field in the world frame (T): north along world +x, pointing down.
@@ -83,6 +88,7 @@ impl Default for ImuModel {
             sigma_gyro_radps: 0.14f64.to_radians(),
             sigma_mag_tesla: 6e-6,
             gyro_bias_radps: [0.0; 3],
+            accel_bias_mps2: [0.008, -0.006],
             gyro_walk: 0.0,
             earth_field_tesla: [20e-6, 0.0, -40e-6],
             sigma_yaw_rad: 1.0f64.to_radians(),
@@ -147,7 +153,7 @@ impl ImuModel {
         // left, and the floor's push against gravity.
         let (forward, omega) = self.averaged(snap);
         let lin = [forward, snap.v_mps * omega, 0.0];
-        let mut accel = [lin[0], lin[1], G];
+        let mut accel = [lin[0] + self.accel_bias_mps2[0], lin[1] + self.accel_bias_mps2[1], G];
         for a in &mut accel {
             *a += gauss(rng, self.sigma_accel_mps2);
         }
@@ -206,8 +212,13 @@ mod tests {
 
     #[test]
     fn turning_shows_as_yaw_rate_and_centripetal_force() {
-        let mut m =
-            ImuModel { sigma_accel_mps2: 0.0, sigma_gyro_radps: 0.0, sigma_mag_tesla: 0.0, ..Default::default() };
+        let mut m = ImuModel {
+            sigma_accel_mps2: 0.0,
+            sigma_gyro_radps: 0.0,
+            sigma_mag_tesla: 0.0,
+            accel_bias_mps2: [0.0; 2],
+            ..Default::default()
+        };
         let mut rng = rand::rngs::StdRng::seed_from_u64(1);
         let snap = Snapshot { v_mps: 0.15, omega_radps: 0.5, ..Default::default() };
         let r = m.measure(&snap, 0.01, &mut rng);
@@ -220,7 +231,7 @@ mod tests {
         // A robot whose speed jitters every 5 ms physics step (wheel slip), read every
         // 10 ms: the readings must add up to the speed change, not to the aliased sum of
         // every other step's derivative.
-        let mut m = ImuModel { sigma_accel_mps2: 0.0, ..Default::default() };
+        let mut m = ImuModel { sigma_accel_mps2: 0.0, accel_bias_mps2: [0.0; 2], ..Default::default() };
         let mut rng = rand::rngs::StdRng::seed_from_u64(3);
         let mut snap = Snapshot::default();
         let (mut integral, mut v) = (0.0, 0.0);
