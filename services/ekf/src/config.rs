@@ -55,6 +55,7 @@ impl Config for EkfConfig {
         positive("filter.yaw_rad", self.filter.yaw_rad)?;
         positive("filter.command_v_mps", self.filter.command_v_mps)?;
         positive("filter.command_w_radps", self.filter.command_w_radps)?;
+        positive("filter.accel_bias_walk", self.filter.accel_bias_walk)?;
         positive("filter.gate", self.filter.gate)?;
         positive("tracker.lidar_sigma_m", self.tracker.lidar_sigma_m)?;
         positive("tracker.radar_sigma_m", self.tracker.radar_sigma_m)?;

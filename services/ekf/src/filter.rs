@@ -1,21 +1,23 @@
 //! The robot-state EKF.
 //!
-//! State `[px, py, θ, v, a, ω, b_g]`: world position, yaw, forward speed, forward
-//! acceleration, yaw rate, gyro z bias. A unicycle state builds the non-holonomic
+//! State `[px, py, θ, v, a, ω, b_g, b_ax, b_ay]`: world position, yaw, forward speed,
+//! forward acceleration, yaw rate, gyro z bias, accelerometer x and y biases. A unicycle state builds the non-holonomic
 //! constraint in (velocity only along the heading, no sideways drift). Measurements, each a
 //! scalar update in Joseph form (covariance stays symmetric positive definite):
-//! - gyro z = ω + b_g; accelerometer x = a; accelerometer y = v·ω (centripetal);
+//! - gyro z = ω + b_g; accelerometer x = a + b_ax; accelerometer y = v·ω + b_ay
+//!   (centripetal);
 //! - yaw from the IMU's fused orientation (wrapped innovation);
 //! - the applied (v, ω) as a pseudo-measurement (the base's output: odometry without
 //!   encoders, loose enough for the wheels' lag and slip);
 //! - zero-velocity updates while the applied command has been zero for a while, which also
-//!   makes the gyro bias observable.
+//!   makes the gyro and accelerometer biases observable (the command keeps the mean
+//!   acceleration honest while driving).
 //!
 //! Innovations beyond a χ² gate are rejected as outliers and counted.
 
 use nalgebra::{SMatrix, SVector};
 
-pub const N: usize = 7;
+pub const N: usize = 9;
 pub type State = SVector<f64, N>;
 pub type Cov = SMatrix<f64, N, N>;
 
@@ -26,6 +28,8 @@ pub const V: usize = 3;
 pub const A: usize = 4;
 pub const W: usize = 5;
 pub const BG: usize = 6;
+pub const BAX: usize = 7;
+pub const BAY: usize = 8;
 
 /// Noise and gates. Defaults: the paper's sensor values.
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
@@ -40,10 +44,12 @@ pub struct FilterNoise {
     /// Applied-motion pseudo-measurement σ: speed (m/s) and yaw rate (rad/s).
     pub command_v_mps: f64,
     pub command_w_radps: f64,
-    /// Process noise: jerk (m/s³), yaw acceleration (rad/s²), gyro bias walk (rad/s/√s).
+    /// Process noise: jerk (m/s³), yaw acceleration (rad/s²), gyro bias walk (rad/s/√s),
+    /// accelerometer bias walk (m/s²/√s).
     pub jerk: f64,
     pub yaw_accel: f64,
     pub bias_walk: f64,
+    pub accel_bias_walk: f64,
     /// Floor of the process noise on every state (the paper's Q σ = 0.001).
     pub floor: f64,
     /// Innovations with NIS above this are outliers (χ², 1 dof; 16 ≈ 4σ).
@@ -61,6 +67,7 @@ impl Default for FilterNoise {
             jerk: 30.0,
             yaw_accel: 3.0,
             bias_walk: 1e-4,
+            accel_bias_walk: 1e-4,
             floor: 0.001,
             gate: 16.0,
         }
@@ -104,7 +111,7 @@ impl RobotFilter {
         x[PX] = px;
         x[PY] = py;
         x[TH] = yaw;
-        let p = Cov::from_diagonal(&SVector::from([1e-4, 1e-4, 1e-3, 1e-4, 1e-2, 1e-2, 1e-4]));
+        let p = Cov::from_diagonal(&SVector::from([1e-4, 1e-4, 1e-3, 1e-4, 1e-2, 1e-2, 1e-4, 1e-3, 1e-3]));
         Self { x, p, noise, outliers: 0 }
     }
 
@@ -137,6 +144,8 @@ impl RobotFilter {
         qd[A] += q.jerk * q.jerk * dt;
         qd[W] += q.yaw_accel * q.yaw_accel * dt;
         qd[BG] += q.bias_walk * q.bias_walk * dt;
+        qd[BAX] += q.accel_bias_walk * q.accel_bias_walk * dt;
+        qd[BAY] += q.accel_bias_walk * q.accel_bias_walk * dt;
         self.x = n;
         self.p = f * self.p * f.transpose() + Cov::from_diagonal(&qd);
         self.symmetrize();
@@ -190,11 +199,13 @@ impl RobotFilter {
 
     pub fn update_accel(&mut self, ax: f64, ay: f64) -> (bool, bool) {
         let r = self.noise.accel_mps2.powi(2);
-        let okx = self.update(Scalar { z: ax, h: self.x[A], jac: Self::unit(A), r, angle: false, gated: true });
-        let mut jac = SVector::zeros();
+        let jac = Self::unit(A) + Self::unit(BAX);
+        let okx = self.update(Scalar { z: ax, h: self.x[A] + self.x[BAX], jac, r, angle: false, gated: true });
+        let mut jac = Self::unit(BAY);
         jac[V] = self.x[W];
         jac[W] = self.x[V];
-        let oky = self.update(Scalar { z: ay, h: self.x[V] * self.x[W], jac, r, angle: false, gated: true });
+        let h = self.x[V] * self.x[W] + self.x[BAY];
+        let oky = self.update(Scalar { z: ay, h, jac, r, angle: false, gated: true });
         (okx, oky)
     }
 
@@ -233,7 +244,7 @@ mod tests {
 
     #[test]
     fn transition_jacobian_matches_finite_differences() {
-        let x = State::from([1.0, -0.5, 0.7, 0.12, 0.05, 0.3, 0.01]);
+        let x = State::from([1.0, -0.5, 0.7, 0.12, 0.05, 0.3, 0.01, 0.02, -0.01]);
         let dt = 0.01;
         let (_, f) = RobotFilter::transition(&x, dt);
         for j in 0..N {
@@ -276,6 +287,19 @@ mod tests {
         }
         assert!((f.x[BG] - 0.02).abs() < 0.002, "bias {}", f.x[BG]);
         assert!(f.x[W].abs() < 0.002);
+        assert!(f.healthy());
+    }
+
+    #[test]
+    fn zero_velocity_updates_reveal_the_accelerometer_biases() {
+        let mut f = RobotFilter::new(0.0, 0.0, 0.0, FilterNoise::default());
+        for _ in 0..500 {
+            f.predict(0.01);
+            f.zero_velocity();
+            f.update_accel(0.03, -0.02); // a biased accelerometer on a robot at rest
+        }
+        assert!((f.x[BAX] - 0.03).abs() < 0.002 && (f.x[BAY] + 0.02).abs() < 0.002, "{:?}", f.x);
+        assert!(f.x[A].abs() < 0.002 && f.x[V].abs() < 1e-3);
         assert!(f.healthy());
     }
 
