@@ -5,9 +5,22 @@ use crate::tracker::TrackerConfig;
 use safenav_runtime::config::{Config, Invalid, positive};
 use serde::Deserialize;
 
+/// Where the published position and velocity come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RobotStateSource {
+    /// The filter: IMU, applied command, zero-velocity updates, biases.
+    #[default]
+    Fused,
+    /// The paper's baseline: the IMU's linear acceleration integrated twice, rotated by its
+    /// fused heading. For measuring it on the robot, never for driving one.
+    ImuOnly,
+}
+
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EkfConfig {
+    pub robot_state: RobotStateSource,
     /// The robot's start pose in the world frame: x (m), y (m), yaw (deg).
     pub start: [f64; 3],
     /// An estimate goes out on every LiDAR scan and at least this often (ms).
@@ -29,6 +42,7 @@ pub struct EkfConfig {
 impl Default for EkfConfig {
     fn default() -> Self {
         Self {
+            robot_state: RobotStateSource::Fused,
             start: [0.0; 3],
             publish_period_ms: 50,
             imu_max_age_ms: 100,

@@ -3,7 +3,8 @@
 //! and replay drive it on simulated or recorded time. No clock is read here: every time
 //! comes from the messages or from the caller.
 
-use crate::config::EkfConfig;
+use crate::baseline::ImuDeadReckoning;
+use crate::config::{EkfConfig, RobotStateSource};
 use crate::filter::{A, PX, PY, RobotFilter, TH, V, W, wrap, yaw_of};
 use crate::tracker::{Coverage, Tracker, detect_moving};
 use ipc_types::{
@@ -63,6 +64,8 @@ pub struct Estimator {
     epoch_ns: u64,
     /// Times the robot filter was reset for losing positive definiteness.
     pub resets: u64,
+    /// The paper's IMU-only integration, run beside the filter.
+    pub baseline: ImuDeadReckoning,
 }
 
 impl Estimator {
@@ -87,6 +90,7 @@ impl Estimator {
             },
             epoch_ns,
             resets: 0,
+            baseline: ImuDeadReckoning::new([x, y]),
             cfg,
         }
     }
@@ -101,6 +105,7 @@ impl Estimator {
 
     pub fn on_imu(&mut self, s: &ImuSample) {
         let t = s.header.source_stamp_ns;
+        self.baseline.push(s, self.cfg.start[2].to_radians());
         if let Some(prev) = &self.inputs.last_imu {
             let dt = t.saturating_sub(prev.header.source_stamp_ns) as f64 / 1e9;
             self.filter.predict(dt);
@@ -245,6 +250,13 @@ impl Estimator {
             }
         }
         m.covariance[2 * 5 + 2] += self.cfg.filter.yaw_rad.powi(2) / self.inputs.offset_count.max(1) as f64;
+        if self.cfg.robot_state == RobotStateSource::ImuOnly {
+            let b = &self.baseline;
+            m.pose.x = b.position[0];
+            m.pose.y = b.position[1];
+            m.velocity_world = b.velocity;
+            m.speed_mps = b.velocity[0] * c + b.velocity[1] * s;
+        }
         m.stale = self.stale_flags(now);
         let t_now = self.secs(now);
         let mut tracks: Vec<ObstacleTrack> = self
@@ -292,5 +304,94 @@ fn significant_velocity(t: &crate::tracker::Track) -> [f64; 2] {
     match pv.try_inverse() {
         Some(inv) if (v.transpose() * inv * v)[0] > 5.99 => [v[0], v[1]],
         _ => [0.0, 0.0],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::RobotStateSource;
+    use ipc_types::AppliedMotion;
+
+    const MS: u64 = 1_000_000;
+    const EPOCH: u64 = 1_000_000_000;
+
+    /// A robot standing for 1 s, then commanded straight along +x at 0.15 m/s, with an IMU
+    /// whose accelerometer is biased by `bias` (m/s²) forward; truth at the end: x.
+    fn drive(
+        cfg: EkfConfig,
+        bias: f64,
+        seconds: u64,
+        mut corrupt: impl FnMut(u64, &mut ImuSample),
+    ) -> (Estimator, f64) {
+        let mut est = Estimator::new(cfg, EPOCH);
+        let (mut x, mut v) = (0.0, 0.0);
+        for k in 0..seconds * 100 {
+            let t = EPOCH + k * 10 * MS;
+            let command = if k >= 100 { 0.15 } else { 0.0 };
+            // The wheels follow the command through the base's 50 ms lag.
+            let v_new = v + (command - v) * (1.0 - (-0.01f64 / 0.05).exp());
+            let a = (v_new - v) / 0.01;
+            x += (v + v_new) / 2.0 * 0.01;
+            v = v_new;
+            let mut s = ImuSample { orientation_wxyz: [1.0, 0.0, 0.0, 0.0], ..ImuSample::default() };
+            s.header.source_stamp_ns = t;
+            s.linear_accel_mps2 = [a + bias, 0.0, 0.0];
+            corrupt(k, &mut s);
+            est.on_imu(&s);
+            if k % 2 == 0 {
+                let mut m = AppliedMotion { v_mps: command, ..AppliedMotion::default() };
+                m.header.stamp_ns = t;
+                est.on_applied(&m);
+            }
+        }
+        (est, x)
+    }
+
+    fn estimate(est: &Estimator, now: u64) -> StateEstimate {
+        let mut m = StateEstimate::default();
+        est.fill(&mut m, now);
+        m
+    }
+
+    #[test]
+    fn the_filter_beats_the_papers_imu_only_integration_on_a_biased_imu() {
+        let end = EPOCH + 3000 * 10 * MS;
+        let (fused, x) = drive(EkfConfig::default(), 0.01, 30, |_, _| {});
+        let m = estimate(&fused, end);
+        assert!(
+            (m.pose.x - x).abs() < 0.05 && m.pose.y.abs() < 0.01,
+            "fused {:?} vs x {x}, state {:?}",
+            m.pose,
+            fused.filter.x
+        );
+        assert!((m.speed_mps - 0.15).abs() < 0.005, "speed {}", m.speed_mps);
+        let imu_only = EkfConfig { robot_state: RobotStateSource::ImuOnly, ..EkfConfig::default() };
+        let (baseline, _) = drive(imu_only, 0.01, 30, |_, _| {});
+        let b = estimate(&baseline, end);
+        // ½ · 0.01 m/s² · (30 s)² = 4.5 m of drift.
+        assert!((b.pose.x - x).abs() > 3.0, "imu only {:?} vs x {x}", b.pose);
+    }
+
+    #[test]
+    fn a_quiet_imu_makes_the_estimate_stale() {
+        let (est, _) = drive(EkfConfig::default(), 0.0, 2, |_, _| {});
+        let last = EPOCH + 199 * 10 * MS;
+        assert_eq!(estimate(&est, last + 50 * MS).stale & stale::ESTIMATE, 0);
+        assert_ne!(estimate(&est, last + 150 * MS).stale & stale::ESTIMATE, 0, "100 ms without the IMU");
+    }
+
+    #[test]
+    fn non_finite_readings_leave_the_estimate_finite() {
+        let (est, x) = drive(EkfConfig::default(), 0.0, 5, |k, s| {
+            if k % 7 == 0 {
+                s.linear_accel_mps2[0] = f64::NAN;
+                s.gyro_radps[2] = f64::INFINITY;
+                s.orientation_wxyz = [f64::NAN; 4];
+            }
+        });
+        let m = estimate(&est, EPOCH + 500 * 10 * MS);
+        assert!(m.pose.x.is_finite() && m.speed_mps.is_finite() && m.covariance.iter().all(|c| c.is_finite()));
+        assert!((m.pose.x - x).abs() < 0.05, "{} vs {x}", m.pose.x);
     }
 }
