@@ -32,6 +32,8 @@ pub mod exit {
     pub const FAILURE: i32 = 1;
     /// Bad command line (clap's own code).
     pub const USAGE: i32 = 2;
+    /// Input data (a recording, an instance file) malformed.
+    pub const DATA: i32 = 65;
     /// A required service or device is unavailable (IPC could not be set up, device gone).
     pub const UNAVAILABLE: i32 = 69;
     /// An internal error: a bug.

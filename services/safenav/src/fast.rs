@@ -275,6 +275,7 @@ pub fn simulate(
             let mut d = radar_driver.detections(&peaks, now);
             d.header = s_radar.header(now, now);
             est.on_radar(&d);
+            rec.radar.push(d);
             wd.on_sensor(WatchedInput::Radar, now);
         }
         if publish_estimate {
@@ -290,6 +291,12 @@ pub fn simulate(
             (robot.pose.x - goal[0]).hypot(robot.pose.y - goal[1]) < sc.goal.tolerance_m && robot.v_mps.abs() < 0.02;
         if at_goal {
             reached = Some(t);
+            // The truth of the moment the goal was reached, so that the record shows it.
+            if !ms.is_multiple_of(20) {
+                let mut g = GroundTruth { header: s_truth.header(now, now), ..GroundTruth::default() };
+                safenav_sim::truth::fill(&mut g, t, &robot, &snap.placed);
+                rec.truth.push(g);
+            }
         }
         if at_goal || t >= limit_s {
             break;

@@ -16,6 +16,7 @@ mod nmpc_config;
 mod plots;
 mod record;
 mod recording;
+mod replay;
 mod run;
 mod tap;
 
@@ -96,6 +97,10 @@ enum Command {
     /// the goal is reached or the scenario's time is up, and write the run folder with
     /// report.json and report.md.
     Run(run::RunArgs),
+    /// Run the EKF and the NMPC again on a run folder's recorded sensor data
+    /// (deterministic, open loop: the recorded path) and make its report again, with how
+    /// far the replayed estimates and commands are from the recorded ones.
+    Replay(replay::ReplayArgs),
     /// NMPC tools.
     #[command(subcommand)]
     Nmpc(NmpcCommand),
@@ -132,6 +137,10 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: Cli) -> Result<i32, Box<dyn std::error::Error>> {
+    // Offline: no shared memory needed.
+    if let Command::Replay(args) = &cli.command {
+        return replay::run(args);
+    }
     let domain = Domain::new(&cli.domain)?;
     let ipc = Ipc::open("safenav-tool", &domain)?;
     let shutdown = Shutdown::install()?;
@@ -140,6 +149,7 @@ fn run(cli: Cli) -> Result<i32, Box<dyn std::error::Error>> {
         Command::Echo { topic, count, timeout, json } => echo(&ipc, &shutdown, &topic, count, timeout, json),
         Command::Latency { duration, json } => latency::run(&ipc, &shutdown, duration, json),
         Command::Run(args) => run::run(&args, &shutdown),
+        Command::Replay(args) => replay::run(&args),
         Command::Nmpc(NmpcCommand::Solve { instance, deployed, json }) => {
             let text = match std::fs::read_to_string(&instance) {
                 Ok(t) => t,

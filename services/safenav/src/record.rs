@@ -3,7 +3,10 @@
 //! fast mode from the in-process pipeline; both with the messages' own stamps
 //! (CLOCK_MONOTONIC in a live run, simulated time in fast mode).
 
-use ipc_types::{AppliedMotion, ControlCommand, GroundTruth, Health, ImuSample, LidarScan, SafetyState, StateEstimate};
+use ipc_types::{
+    AppliedMotion, ControlCommand, GroundTruth, Health, ImuSample, LidarScan, RadarDetections, SafetyState,
+    StateEstimate,
+};
 
 /// The nearest return of one (sector-filtered) LiDAR revolution.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -28,12 +31,17 @@ pub struct Record {
     pub health: Vec<Health>,
     /// Every IMU sample: the paper's IMU-only baseline is integrated from them.
     pub imu: Vec<ImuSample>,
+    /// Every LiDAR revolution and radar frame: a fast run's recording is written from
+    /// them (a live run records as it goes).
+    pub scans: Vec<LidarScan>,
+    pub radar: Vec<RadarDetections>,
 }
 
 impl Record {
     pub fn push_scan(&mut self, scan: &LidarScan) {
         let range_m = scan.points().iter().map(|p| p.range_m as f64).fold(f64::INFINITY, f64::min);
         self.lidar_min.push(LidarMin { stamp_ns: scan.header.source_stamp_ns, range_m });
+        self.scans.push(*scan);
     }
 
     /// Simulated seconds of a stamp, with the first ground truth as the origin.

@@ -239,6 +239,17 @@ impl Tape {
         }
     }
 
+    /// Records `msg` as received at `log_time_ns` (simulated time in a fast run).
+    pub fn record_at<M: Message + ToJson>(&mut self, msg: &M, log_time_ns: u64) {
+        if let Some(r) = self.recorder.as_mut()
+            && let Err(e) = r.record(msg, log_time_ns)
+        {
+            tracing::warn!("recording stopped: {e}");
+            self.error = Some(e.to_string());
+            self.recorder = None;
+        }
+    }
+
     /// Messages recorded, or why the recording failed.
     pub fn finish(self) -> Result<u64, String> {
         match (self.recorder, self.error) {
@@ -247,6 +258,42 @@ impl Tape {
             (None, None) => Err("not recorded".into()),
         }
     }
+}
+
+/// Writes everything `rec` holds as one recording, the topics merged by stamp, each
+/// message logged at its stamp (a fast run's simulated time). Messages with the same stamp
+/// keep the order in which fast mode handles them within a step: command, applied motion,
+/// LiDAR, IMU, radar, estimate, safety, health, truth.
+pub fn write_record(rec: &Record, path: &Path) -> Result<u64, String> {
+    let mut tape = Tape::create(path);
+    let mut events: Vec<(u64, u8, usize)> = Vec::new();
+    let mut add = |kind: u8, stamps: &mut dyn Iterator<Item = u64>| {
+        events.extend(stamps.enumerate().map(|(i, s)| (s, kind, i)));
+    };
+    add(0, &mut rec.commands.iter().map(|m| m.header.stamp_ns));
+    add(1, &mut rec.applied.iter().map(|m| m.header.stamp_ns));
+    add(2, &mut rec.scans.iter().map(|m| m.header.stamp_ns));
+    add(3, &mut rec.imu.iter().map(|m| m.header.stamp_ns));
+    add(4, &mut rec.radar.iter().map(|m| m.header.stamp_ns));
+    add(5, &mut rec.states.iter().map(|m| m.header.stamp_ns));
+    add(6, &mut rec.safety.iter().map(|m| m.header.stamp_ns));
+    add(7, &mut rec.health.iter().map(|m| m.header.stamp_ns));
+    add(8, &mut rec.truth.iter().map(|m| m.header.stamp_ns));
+    events.sort_unstable();
+    for (stamp, kind, i) in events {
+        match kind {
+            0 => tape.record_at(&rec.commands[i], stamp),
+            1 => tape.record_at(&rec.applied[i], stamp),
+            2 => tape.record_at(&rec.scans[i], stamp),
+            3 => tape.record_at(&rec.imu[i], stamp),
+            4 => tape.record_at(&rec.radar[i], stamp),
+            5 => tape.record_at(&rec.states[i], stamp),
+            6 => tape.record_at(&rec.safety[i], stamp),
+            7 => tape.record_at(&rec.health[i], stamp),
+            _ => tape.record_at(&rec.truth[i], stamp),
+        }
+    }
+    tape.finish()
 }
 
 /// The recording's entry in report.json: file, messages, size, and the check that it
@@ -362,6 +409,8 @@ impl Recorded {
             safety: self.safety.iter().map(|e| e.msg).collect(),
             applied: self.applied.iter().map(|e| e.msg).collect(),
             health: self.health.iter().map(|e| e.msg).collect(),
+            imu: self.imu.iter().map(|e| e.msg).collect(),
+            radar: self.radar.iter().map(|e| e.msg).collect(),
             ..Record::default()
         };
         for e in &self.lidar {

@@ -118,6 +118,7 @@ pub fn run(args: &RunArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::erro
     for d in [&logs, &cfg_dir, &dev] {
         std::fs::create_dir_all(d)?;
     }
+    crate::replay::save_scenario(&scenario_path, &out)?;
     if args.fast {
         return run_fast(args, &scenario, &out);
     }
@@ -171,18 +172,18 @@ pub fn run(args: &RunArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::erro
     let mut report = build_report(&scenario, &rec, &outcome, &restarts, &cpu);
     report["recording"] = crate::recording::for_report(tape.finish(), &out.join("recording.mcap"), &rec);
     report["plots"] = crate::plots::for_report(&scenario, &rec, &out);
-    write_report(args, out.as_ref(), &report)?;
+    write_report(args.json, out.as_ref(), &report)?;
     // Ctrl-C is the user's choice, not a failure; a run that missed its goal is.
     Ok(if outcome.interrupted || outcome.reached { exit::OK } else { exit::FAILURE })
 }
 
 /// report.json and report.md into the run folder, and one of them to stdout.
-fn write_report(args: &RunArgs, out: &Path, report: &serde_json::Value) -> std::io::Result<()> {
+pub(crate) fn write_report(json_out: bool, out: &Path, report: &serde_json::Value) -> std::io::Result<()> {
     let json = serde_json::to_string_pretty(report)?;
     std::fs::write(out.join("report.json"), &json)?;
     let md = report_markdown(report);
     std::fs::write(out.join("report.md"), &md)?;
-    if args.json {
+    if json_out {
         println!("{json}");
     } else {
         println!("{md}");
@@ -224,8 +225,11 @@ fn run_fast(args: &RunArgs, sc: &Scenario, out: &Path) -> Result<i32, Box<dyn st
         eprintln!();
     }
     let mut report = build_report(sc, &rec, &outcome, &Default::default(), &[]);
+    let recording = out.join("recording.mcap");
+    report["recording"] =
+        crate::recording::for_report(crate::recording::write_record(&rec, &recording), &recording, &rec);
     report["plots"] = crate::plots::for_report(sc, &rec, out);
-    write_report(args, out, &report)?;
+    write_report(args.json, out, &report)?;
     Ok(if outcome.reached { exit::OK } else { exit::FAILURE })
 }
 
@@ -297,7 +301,7 @@ fn supervise(
     loop {
         // Everything goes on the tape; what the report needs also into the record.
         drain(&imu, tape, |m| rec.imu.push(*m));
-        drain(&radar, tape, |_| {});
+        drain(&radar, tape, |m| rec.radar.push(*m));
         drain(&truth, tape, |m| rec.truth.push(*m));
         drain(&states, tape, |m| rec.states.push(*m));
         drain(&commands, tape, |m| rec.commands.push(*m));
@@ -402,7 +406,7 @@ fn stop_all(procs: &mut [Supervised]) {
     }
 }
 
-fn build_report(
+pub(crate) fn build_report(
     sc: &Scenario,
     rec: &Record,
     outcome: &Outcome,
