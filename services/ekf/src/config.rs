@@ -23,6 +23,10 @@ pub struct EkfConfig {
     pub robot_state: RobotStateSource,
     /// The robot's start pose in the world frame: x (m), y (m), yaw (deg).
     pub start: [f64; 3],
+    /// Where the pose is saved for a restarted EKF to pick up ("" = not saved), and how
+    /// old a saved pose may be to be used (s). See `resume.rs`.
+    pub resume_file: String,
+    pub resume_max_age_s: f64,
     /// An estimate goes out on every LiDAR scan and at least this often (ms).
     pub publish_period_ms: u64,
     /// Inputs older than this are stale (flagged in the estimate; 0 = not expected).
@@ -44,6 +48,8 @@ impl Default for EkfConfig {
         Self {
             robot_state: RobotStateSource::Fused,
             start: [0.0; 3],
+            resume_file: String::new(),
+            resume_max_age_s: 30.0,
             publish_period_ms: 50,
             imu_max_age_ms: 100,
             lidar_max_age_ms: 400,
@@ -61,6 +67,7 @@ impl Config for EkfConfig {
         if self.publish_period_ms == 0 || self.publish_period_ms > 100 {
             return Err(Invalid::new("publish_period_ms", "must be 1..=100 (at least 10 Hz)"));
         }
+        positive("resume_max_age_s", self.resume_max_age_s)?;
         if !(self.actuator_lag_s >= 0.0 && self.actuator_lag_s < 2.0) {
             return Err(Invalid::new("actuator_lag_s", "must be 0..2 s"));
         }

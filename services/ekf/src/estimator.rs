@@ -5,7 +5,8 @@
 
 use crate::baseline::ImuDeadReckoning;
 use crate::config::{EkfConfig, RobotStateSource};
-use crate::filter::{A, PX, PY, RobotFilter, TH, V, W, wrap, yaw_of};
+use crate::filter::{A, BAX, BAY, BG, PX, PY, RobotFilter, TH, V, W, wrap, yaw_of};
+use crate::resume::Snapshot;
 use crate::tracker::{Coverage, Tracker, detect_moving};
 use ipc_types::{
     AppliedMotion, ImuSample, LidarScan, MAX_TRACKS, ObstacleTrack, Pose2D, RadarDetections, StateEstimate, stale,
@@ -93,6 +94,49 @@ impl Estimator {
             baseline: ImuDeadReckoning::new([x, y]),
             cfg,
         }
+    }
+
+    /// What a restarted estimator needs to pick up from here.
+    pub fn snapshot(&self, now: u64, boot_id: &str) -> Snapshot {
+        let p = &self.filter.p;
+        let idx = [PX, PY, TH];
+        let mut cov = [0.0; 9];
+        for (i, &a) in idx.iter().enumerate() {
+            for (j, &b) in idx.iter().enumerate() {
+                cov[i * 3 + j] = p[(a, b)];
+            }
+        }
+        let pose = self.pose();
+        let x = &self.filter.x;
+        Snapshot {
+            stamp_ns: now,
+            boot_id: boot_id.to_string(),
+            pose: [pose.x, pose.y, pose.yaw],
+            pose_covariance: cov,
+            gyro_bias: x[BG],
+            accel_bias: [x[BAX], x[BAY]],
+        }
+    }
+
+    /// An estimator that picks up from `s` (see `resume.rs`): the saved pose becomes the
+    /// start (the IMU's heading reference is aligned with it again while the robot stands),
+    /// with the saved biases and covariance, plus what the robot may have moved while no
+    /// estimator ran: `drift_m`.
+    pub fn resumed(mut cfg: EkfConfig, epoch_ns: u64, s: &Snapshot, drift_m: f64) -> Self {
+        cfg.start = [s.pose[0], s.pose[1], s.pose[2].to_degrees()];
+        let mut est = Self::new(cfg, epoch_ns);
+        let f = &mut est.filter;
+        f.x[BG] = s.gyro_bias;
+        f.x[BAX] = s.accel_bias[0];
+        f.x[BAY] = s.accel_bias[1];
+        for (i, a) in [PX, PY, TH].into_iter().enumerate() {
+            for (j, b) in [PX, PY, TH].into_iter().enumerate() {
+                f.p[(a, b)] = s.pose_covariance[i * 3 + j];
+            }
+        }
+        f.p[(PX, PX)] += drift_m * drift_m;
+        f.p[(PY, PY)] += drift_m * drift_m;
+        est
     }
 
     fn secs(&self, ns: u64) -> f64 {
@@ -371,6 +415,18 @@ mod tests {
         let b = estimate(&baseline, end);
         // ½ · 0.01 m/s² · (30 s)² = 4.5 m of drift.
         assert!((b.pose.x - x).abs() > 3.0, "imu only {:?} vs x {x}", b.pose);
+    }
+
+    #[test]
+    fn a_resumed_estimator_carries_on_from_the_saved_pose() {
+        let (est, x) = drive(EkfConfig::default(), 0.01, 10, |_, _| {});
+        let snap = est.snapshot(EPOCH + 1000 * 10 * MS, "boot");
+        assert!((snap.pose[0] - x).abs() < 0.05 && (snap.accel_bias[0] - 0.01).abs() < 0.003, "{snap:?}");
+        let again = Estimator::resumed(EkfConfig::default(), EPOCH, &snap, 0.02);
+        let m = estimate(&again, EPOCH);
+        assert_eq!((m.pose.x, m.pose.y), (snap.pose[0], snap.pose[1]));
+        assert!((again.filter.x[BAX] - snap.accel_bias[0]).abs() < 1e-12);
+        assert!(m.covariance[0] >= 0.02f64.powi(2), "the downtime's drift is in the covariance");
     }
 
     #[test]

@@ -9,4 +9,5 @@ pub mod baseline;
 pub mod config;
 pub mod estimator;
 pub mod filter;
+pub mod resume;
 pub mod tracker;

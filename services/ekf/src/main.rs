@@ -58,7 +58,24 @@ fn run(rt: &mut Runtime, cfg: EkfConfig) -> Result<Exit, IpcError> {
     let radar_g = ws.attach_notification(radar.listener()).map_err(attach)?;
     let applied_g = ws.attach_notification(applied.listener()).map_err(attach)?;
     let tick = ws.attach_interval(period).map_err(attach)?;
-    let mut est = Estimator::new(cfg, now_ns());
+    let resume_file = (!cfg.resume_file.is_empty()).then(|| std::path::PathBuf::from(&cfg.resume_file));
+    let boot = safenav_ekf::resume::boot_id();
+    let mut est = match &resume_file {
+        Some(path) => match safenav_ekf::resume::load(path, now_ns(), cfg.resume_max_age_s, &boot) {
+            Ok(s) => {
+                tracing::warn!(pose = ?s.pose, age_ms = now_ns().saturating_sub(s.stamp_ns) / 1_000_000, "resuming from the saved pose");
+                // The watchdog stops the robot within ms of the EKF's death: it moved
+                // at most its braking distance (0.15 m/s over a 50 ms lag, about 1 cm).
+                Estimator::resumed(cfg, now_ns(), &s, 0.02)
+            }
+            Err(why) => {
+                tracing::info!("not resuming: {why}; starting at the configured pose");
+                Estimator::new(cfg, now_ns())
+            }
+        },
+        None => Estimator::new(cfg, now_ns()),
+    };
+    let mut saved_ns = 0u64;
     rt.ready();
     rt.run(&ws, None, |wake, stats| {
         let mut publish_for: Option<u64> = None;
@@ -86,6 +103,15 @@ fn run(rt: &mut Runtime, cfg: EkfConfig) -> Result<Exit, IpcError> {
         }
         if let Some(trigger) = publish_for {
             publish(&mut out, &est, trigger, stats);
+            let now = now_ns();
+            if let Some(path) = &resume_file
+                && now.saturating_sub(saved_ns) >= 100_000_000
+            {
+                saved_ns = now;
+                if let Err(e) = safenav_ekf::resume::save(path, &est.snapshot(now, &boot)) {
+                    stats.error(format!("saving the pose to {}: {e}", path.display()));
+                }
+            }
         }
         stats.counters = [out.sent(), est.filter.outliers, est.tracker.tracks.len() as u64, est.resets];
         CallbackProgression::Continue

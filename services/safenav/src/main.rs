@@ -10,6 +10,7 @@
 mod emulate;
 mod evaluate;
 mod fast;
+mod inject;
 mod json;
 mod latency;
 mod nmpc_config;

@@ -39,6 +39,13 @@ pub struct RunArgs {
     /// LiDAR assembler, EKF, NMPC, watchdog logic and gate, without ptys and iceoryx2.
     #[arg(long)]
     pub fast: bool,
+    /// A fault at simulated time T, repeatable: kill:SERVICE@T, stop:SERVICE@T+D (SIGSTOP
+    /// for D s), unplug:DEVICE@T+D, corrupt:DEVICE@T+D (also stall, drop, error, reboot).
+    /// SERVICE: lidar, imu, radar, ekf, nmpc, watchdog, base; DEVICE: rplidar, bno055,
+    /// a121. Each appears in report.json's faults with its detection, stop and resumption
+    /// times.
+    #[arg(long = "inject", value_name = "KIND:TARGET@T[+D]")]
+    pub inject: Vec<crate::inject::Injection>,
 }
 
 /// One supervised process.
@@ -120,6 +127,10 @@ pub fn run(args: &RunArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::erro
     }
     crate::replay::save_scenario(&scenario_path, &out)?;
     if args.fast {
+        if !args.inject.is_empty() {
+            eprintln!("safenav: --inject needs the multi-process run (faults kill and stop processes); drop --fast");
+            return Ok(exit::USAGE);
+        }
         return run_fast(args, &scenario, &out);
     }
     let domain_name = format!("run{}", std::process::id());
@@ -136,11 +147,11 @@ pub fn run(args: &RunArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::erro
         log: logs.join(format!("{name}.log")),
     };
     // Start order: the simulator (devices), drivers, estimator, controller, safety.
-    let mut procs = vec![spec(
-        "sim",
-        "safenav-sim",
-        vec![s("--scenario"), scenario_path.to_string_lossy().into_owned(), s("--links"), dev_s.clone()],
-    )];
+    let mut sim_args = vec![s("--scenario"), scenario_path.to_string_lossy().into_owned(), s("--links"), dev_s.clone()];
+    for f in args.inject.iter().filter(|f| f.is_device_fault()) {
+        sim_args.extend([s("--fault"), f.sim_argument()]);
+    }
+    let mut procs = vec![spec("sim", "safenav-sim", sim_args)];
     procs[0].spawn(&domain_name)?;
     let start = Instant::now();
     while !["rplidar", "bno055", "a121"].iter().all(|d| dev.join(d).exists()) {
@@ -164,12 +175,15 @@ pub fn run(args: &RunArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::erro
     let ipc = Ipc::open("safenav-run", &domain)?;
     let mut rec = Record::default();
     let mut tape = crate::recording::Tape::create(&out.join("recording.mcap"));
-    let outcome = supervise(&ipc, &scenario, args, shutdown, &mut procs, &domain_name, &mut rec, &mut tape);
+    let mut faults = Faults::new(&args.inject);
+    let outcome =
+        supervise(&ipc, &scenario, args, shutdown, &mut procs, &domain_name, &mut rec, &mut tape, &mut faults);
     let cpu = resources(&procs);
     stop_all(&mut procs);
     let outcome = outcome?;
     let restarts = procs.iter().map(|p| (p.name, p.restarts)).collect();
     let mut report = build_report(&scenario, &rec, &outcome, &restarts, &cpu);
+    report["faults"] = faults.report(&rec);
     report["recording"] = crate::recording::for_report(tape.finish(), &out.join("recording.mcap"), &rec);
     report["plots"] = crate::plots::for_report(&scenario, &rec, &out);
     write_report(args.json, out.as_ref(), &report)?;
@@ -242,7 +256,11 @@ struct Configs {
 fn write_configs(sc: &Scenario, dir: &Path) -> std::io::Result<Configs> {
     let [x, y, yaw] = sc.robot.start;
     let ekf = dir.join("ekf.toml");
-    std::fs::write(&ekf, format!("start = [{x:?}, {y:?}, {yaw:?}]\n"))?;
+    // A restarted EKF resumes from here; a reused run folder must not hand it a pose of
+    // an earlier run.
+    let resume = dir.join("ekf-pose.json");
+    let _ = std::fs::remove_file(&resume);
+    std::fs::write(&ekf, format!("start = [{x:?}, {y:?}, {yaw:?}]\nresume_file = {:?}\n", resume.to_string_lossy()))?;
     let nmpc = dir.join("nmpc.toml");
     std::fs::write(&nmpc, crate::nmpc_config::for_scenario(sc))?;
     let p = |p: PathBuf| p.to_string_lossy().into_owned();
@@ -283,6 +301,7 @@ fn supervise(
     domain: &str,
     rec: &mut Record,
     tape: &mut crate::recording::Tape,
+    faults: &mut Faults,
 ) -> Result<Outcome, Box<dyn std::error::Error>> {
     let truth = ipc.subscriber::<GroundTruth>()?;
     let states = ipc.subscriber::<StateEstimate>()?;
@@ -326,6 +345,7 @@ fn supervise(
                 p.spawn(domain)?;
             }
         }
+        faults.inject(rec, procs);
         let elapsed = start.elapsed().as_secs_f64();
         let here = rec.truth.last();
         let at_goal = here.is_some_and(|t| {
@@ -354,6 +374,88 @@ fn supervise(
             });
         }
         std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// The run's `--inject` faults: when each happened, for the report.
+struct Faults {
+    list: Vec<crate::inject::Injection>,
+    /// CLOCK_MONOTONIC ns at which each fault started, once it did.
+    fired_ns: Vec<Option<u64>>,
+    /// A stopped process has been continued.
+    continued: Vec<bool>,
+    /// CLOCK_MONOTONIC ns of the simulator's time 0, from its first ground truth.
+    sim_epoch_ns: Option<u64>,
+}
+
+impl Faults {
+    fn new(list: &[crate::inject::Injection]) -> Self {
+        Self {
+            list: list.to_vec(),
+            fired_ns: vec![None; list.len()],
+            continued: vec![false; list.len()],
+            sim_epoch_ns: None,
+        }
+    }
+
+    fn signal(procs: &[Supervised], name: &str, sig: i32) -> bool {
+        match procs.iter().find(|p| p.name == name).and_then(Supervised::pid) {
+            // SAFETY: kill(2) on our own child.
+            Some(pid) => unsafe { libc::kill(pid as i32, sig) == 0 },
+            None => false,
+        }
+    }
+
+    /// Fires what is due at the simulator's current time.
+    fn inject(&mut self, rec: &Record, procs: &[Supervised]) {
+        if self.list.is_empty() {
+            return;
+        }
+        let Some(epoch) = self.sim_epoch_ns.or_else(|| {
+            let t = rec.truth.first()?;
+            Some(t.header.stamp_ns.saturating_sub((t.sim_time_s * 1e9) as u64))
+        }) else {
+            return;
+        };
+        self.sim_epoch_ns = Some(epoch);
+        let now = ipc_types::now_ns();
+        let sim_s = now.saturating_sub(epoch) as f64 / 1e9;
+        for (i, f) in self.list.iter().enumerate() {
+            if f.is_device_fault() {
+                // The simulator's device does it on its own clock.
+                if self.fired_ns[i].is_none() && sim_s >= f.at_s {
+                    self.fired_ns[i] = Some(epoch + (f.at_s * 1e9) as u64);
+                }
+                continue;
+            }
+            if self.fired_ns[i].is_none() && sim_s >= f.at_s {
+                let sig = if f.kind == "kill" { libc::SIGKILL } else { libc::SIGSTOP };
+                if Self::signal(procs, &f.target, sig) {
+                    tracing::warn!(kind = %f.kind, target = %f.target, at_s = sim_s, "fault injected");
+                    self.fired_ns[i] = Some(now);
+                }
+            }
+            if f.kind == "stop" && self.fired_ns[i].is_some() && !self.continued[i] && sim_s >= f.end_s() {
+                self.continued[i] = Self::signal(procs, &f.target, libc::SIGCONT);
+            }
+        }
+    }
+
+    fn report(&self, rec: &Record) -> serde_json::Value {
+        let entries: Vec<serde_json::Value> = self
+            .list
+            .iter()
+            .zip(&self.fired_ns)
+            .map(|(f, fired)| match fired {
+                Some(at) => {
+                    let end = at + (f.duration_s * 1e9) as u64;
+                    crate::inject::outcome(f, *at, end, rec)
+                }
+                None => json!({"kind": f.kind, "target": f.target, "at_s": f.at_s, "injected": false,
+                               "why": "the run ended before its time"}),
+            })
+            .collect();
+        serde_json::Value::Array(entries)
     }
 }
 
@@ -388,8 +490,9 @@ fn resources(procs: &[Supervised]) -> Vec<(&'static str, f64, f64)> {
 fn stop_all(procs: &mut [Supervised]) {
     for p in procs.iter().rev() {
         if let Some(pid) = p.pid() {
-            // SAFETY: kill(2) on our own child.
+            // SAFETY: kill(2) on our own child. A stopped one (stop:…) must run to hear SIGTERM.
             unsafe {
+                libc::kill(pid as i32, libc::SIGCONT);
                 libc::kill(pid as i32, libc::SIGTERM);
             }
         }
@@ -653,6 +756,21 @@ fn report_markdown(r: &serde_json::Value) -> String {
         f(&r["latency_us"]["source_to_command"]["p99"])
     );
     s += &format!("\nwatchdog stops {} · deadline misses {}\n", r["watchdog_stops"], r["deadline_misses"]);
+    if let Some(faults) = r["faults"].as_array().filter(|f| !f.is_empty()) {
+        s += "\n| fault | at (s) | detected after (ms) | zero motion applied after (ms) | wheels stopped after (ms) | moving again after (ms) |\n|---|---|---|---|---|---|\n";
+        for x in faults {
+            s += &format!(
+                "| {}:{} | {} | {} | {} | {} | {} |\n",
+                x["kind"].as_str().unwrap_or("?"),
+                x["target"].as_str().unwrap_or("?"),
+                f(&x["at_s"]),
+                f(&x["detected_after_ms"]),
+                f(&x["stopped_after_ms"]),
+                f(&x["wheels_stopped_after_ms"]),
+                f(&x["resumed_after_ms"]),
+            );
+        }
+    }
     s += &crate::recording::markdown(&r["recording"]);
     s += &crate::plots::markdown(&r["plots"]);
     s

@@ -1,0 +1,212 @@
+//! `safenav run --inject …`: faults at given times of a multi-process run, and what the
+//! stack did about each: when the watchdog noticed, when zero motion was applied, when the
+//! robot moved again.
+//!
+//! - `kill:SERVICE@T`: SIGKILL; the launcher restarts it as systemd would.
+//! - `stop:SERVICE@T+D`: SIGSTOP, SIGCONT after D seconds (a hung process).
+//! - `unplug:DEVICE@T+D`, `corrupt:DEVICE@T+D` (also `stall`, `drop`, `error`,
+//!   `reboot`): done by the simulator's emulated device, as `safenav-sim --fault`.
+//!
+//! T is simulated time (s since the simulator started, the recording's `sim_time_s`).
+//! SERVICE is one of the launcher's processes (`lidar`, `imu`, `radar`, `ekf`, `nmpc`,
+//! `watchdog`, `base`; the drivers also by their device's name); DEVICE one of `rplidar`,
+//! `bno055`, `a121`.
+
+use crate::record::Record;
+use ipc_types::SafetyMode;
+use serde_json::{Value, json};
+
+/// The processes a fault can hit, by the launcher's name.
+pub const SERVICES: [&str; 7] = ["lidar", "imu", "radar", "ekf", "nmpc", "watchdog", "base"];
+pub const DEVICES: [&str; 3] = ["rplidar", "bno055", "a121"];
+const DEVICE_FAULTS: [&str; 6] = ["unplug", "corrupt", "stall", "drop", "error", "reboot"];
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Injection {
+    /// `kill`, `stop`, or a device fault kind.
+    pub kind: String,
+    /// The launcher's process name, or the device.
+    pub target: String,
+    pub at_s: f64,
+    pub duration_s: f64,
+}
+
+impl Injection {
+    pub fn is_device_fault(&self) -> bool {
+        DEVICE_FAULTS.contains(&self.kind.as_str())
+    }
+
+    /// The simulator's `--fault` argument for a device fault.
+    pub fn sim_argument(&self) -> String {
+        format!("{}:{}@{}+{}", self.target, self.kind, self.at_s, self.duration_s)
+    }
+
+    /// Simulated time at which the fault is over (a kill: when it happened).
+    pub fn end_s(&self) -> f64 {
+        self.at_s + self.duration_s
+    }
+}
+
+impl std::str::FromStr for Injection {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = |why: String| format!("--inject {s:?}: {why}");
+        let (kind, rest) = s.split_once(':').ok_or_else(|| bad("expected KIND:TARGET@T[+D]".into()))?;
+        let (target, when) = rest.split_once('@').ok_or_else(|| bad("expected KIND:TARGET@T[+D]".into()))?;
+        let (at, duration) = match when.split_once('+') {
+            Some((a, d)) => (a, Some(d)),
+            None => (when, None),
+        };
+        let seconds = |v: &str, what: &str| {
+            v.parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite() && *x >= 0.0)
+                .ok_or_else(|| bad(format!("{what} {v:?} is not a number of seconds ≥ 0")))
+        };
+        let at_s = seconds(at, "time")?;
+        let duration_s = duration.map(|d| seconds(d, "duration")).transpose()?;
+        let target = match target {
+            "rplidar" if !DEVICE_FAULTS.contains(&kind) => "lidar",
+            "bno055" if !DEVICE_FAULTS.contains(&kind) => "imu",
+            "a121" if !DEVICE_FAULTS.contains(&kind) => "radar",
+            t => t,
+        };
+        match kind {
+            "kill" | "stop" if !SERVICES.contains(&target) => {
+                Err(bad(format!("unknown service {target:?} (one of {})", SERVICES.join(", "))))
+            }
+            "kill" if duration_s.is_some() => Err(bad("a kill has no duration".into())),
+            "stop" if duration_s.is_none_or(|d| d <= 0.0) => {
+                Err(bad("a stop needs a duration: stop:SERVICE@T+D".into()))
+            }
+            "kill" | "stop" => {
+                Ok(Self { kind: kind.into(), target: target.into(), at_s, duration_s: duration_s.unwrap_or(0.0) })
+            }
+            k if DEVICE_FAULTS.contains(&k) => {
+                if !DEVICES.contains(&target) {
+                    return Err(bad(format!("unknown device {target:?} (one of {})", DEVICES.join(", "))));
+                }
+                match duration_s {
+                    Some(d) if d > 0.0 || k == "reboot" => {
+                        Ok(Self { kind: k.into(), target: target.into(), at_s, duration_s: d })
+                    }
+                    None if k == "reboot" => Ok(Self { kind: k.into(), target: target.into(), at_s, duration_s: 0.0 }),
+                    _ => Err(bad(format!("a device fault needs a duration: {k}:{target}@T+D"))),
+                }
+            }
+            k => Err(bad(format!("unknown kind {k:?} (kill, stop, {})", DEVICE_FAULTS.join(", ")))),
+        }
+    }
+}
+
+/// What the stack did after one fault, from the recorded messages: `fault_ns` is when it
+/// happened (CLOCK_MONOTONIC, as the stamps). Times in ms from the fault:
+/// - `detected_after_ms`: the first safety verdict other than run;
+/// - `stopped_after_ms`: the first zero motion the base applied (`null` if it applied
+///   none, as when the base itself is gone);
+/// - `wheels_stopped_after_ms`: the robot's true speed below 1 cm/s and 0.01 rad/s (the
+///   motor controller's own timeout stops it when the base is gone);
+/// - `resumed_after_ms`: the first non-zero motion applied after the fault was over.
+///
+/// Each is `null` if it did not happen before the run ended; `already_stopped` says the
+/// robot was not moving when the fault came (a stop then proves nothing).
+pub fn outcome(inj: &Injection, fault_ns: u64, end_ns: u64, rec: &Record) -> Value {
+    let ms = |t: u64| t.saturating_sub(fault_ns) as f64 / 1e6;
+    let detected = rec
+        .safety
+        .iter()
+        .find(|s| s.header.stamp_ns >= fault_ns && s.mode != SafetyMode::Run.code())
+        .map(|s| ms(s.header.stamp_ns));
+    let zero = |a: &&ipc_types::AppliedMotion| a.v_mps == 0.0 && a.omega_radps == 0.0;
+    let stopped =
+        rec.applied.iter().filter(|a| a.header.stamp_ns >= fault_ns).find(zero).map(|a| ms(a.header.stamp_ns));
+    let wheels = rec
+        .truth
+        .iter()
+        .find(|t| t.header.stamp_ns >= fault_ns && t.speed_mps.abs() < 0.01 && t.yaw_rate_radps.abs() < 0.01)
+        .map(|t| ms(t.header.stamp_ns));
+    let resumed = rec.applied.iter().find(|a| a.header.stamp_ns >= end_ns && !zero(a)).map(|a| ms(a.header.stamp_ns));
+    let moving_before = rec
+        .applied
+        .iter()
+        .rev()
+        .find(|a| a.header.stamp_ns < fault_ns)
+        .is_some_and(|a| a.v_mps != 0.0 || a.omega_radps != 0.0);
+    json!({
+        "kind": inj.kind,
+        "target": inj.target,
+        "at_s": inj.at_s,
+        "duration_s": inj.duration_s,
+        "detected_after_ms": detected,
+        "stopped_after_ms": stopped,
+        "wheels_stopped_after_ms": wheels,
+        "resumed_after_ms": resumed,
+        "already_stopped": !moving_before,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ipc_types::{AppliedMotion, GroundTruth, SafetyState};
+
+    #[test]
+    fn specs_parse_and_bad_ones_say_why() {
+        let i: Injection = "kill:ekf@12".parse().unwrap();
+        assert_eq!((i.kind.as_str(), i.target.as_str(), i.at_s, i.duration_s), ("kill", "ekf", 12.0, 0.0));
+        let i: Injection = "stop:nmpc@10+2.5".parse().unwrap();
+        assert_eq!((i.at_s, i.end_s()), (10.0, 12.5));
+        let i: Injection = "kill:rplidar@3".parse().unwrap();
+        assert_eq!(i.target, "lidar", "a driver by its device's name");
+        let i: Injection = "unplug:rplidar@20+3".parse().unwrap();
+        assert!(i.is_device_fault());
+        assert_eq!(i.sim_argument(), "rplidar:unplug@20+3");
+        for (spec, says) in [
+            ("kill:ekf", "KIND:TARGET@T"),
+            ("kill:planner@1", "unknown service"),
+            ("kill:ekf@1+2", "no duration"),
+            ("stop:ekf@1", "needs a duration"),
+            ("unplug:ekf@1+1", "unknown device"),
+            ("corrupt:a121@1", "needs a duration"),
+            ("melt:ekf@1", "unknown kind"),
+            ("kill:ekf@-1", "seconds"),
+            ("stop:ekf@1+NaN", "seconds"),
+        ] {
+            let e = spec.parse::<Injection>().unwrap_err();
+            assert!(e.contains(says) && e.contains(spec), "{spec}: {e}");
+        }
+    }
+
+    #[test]
+    fn the_outcome_times_detection_stop_and_resumption() {
+        let ms = 1_000_000u64;
+        let mut rec = Record::default();
+        for k in 0..100u64 {
+            let t = k * 10 * ms;
+            let moving = !(30..60).contains(&k);
+            let mut a = AppliedMotion { v_mps: if moving { 0.1 } else { 0.0 }, ..AppliedMotion::default() };
+            a.header.stamp_ns = t;
+            rec.applied.push(a);
+            let mut s = SafetyState {
+                mode: if (25..55).contains(&k) { SafetyMode::Stopped.code() } else { SafetyMode::Run.code() },
+                ..SafetyState::default()
+            };
+            s.header.stamp_ns = t;
+            rec.safety.push(s);
+            let mut g = GroundTruth { speed_mps: if moving || k < 33 { 0.1 } else { 0.0 }, ..GroundTruth::default() };
+            g.header.stamp_ns = t;
+            rec.truth.push(g);
+        }
+        let inj: Injection = "stop:nmpc@2+3".parse().unwrap();
+        let v = outcome(&inj, 200 * ms, 500 * ms, &rec);
+        assert_eq!(v["detected_after_ms"], 50.0);
+        assert_eq!(v["stopped_after_ms"], 100.0);
+        assert_eq!(v["wheels_stopped_after_ms"], 130.0);
+        assert_eq!(v["resumed_after_ms"], 400.0);
+        assert_eq!(v["already_stopped"], false);
+        // Nothing after the end of the record: nulls, not zeros.
+        let late = outcome(&inj, 2_000 * ms, 2_100 * ms, &rec);
+        assert!(late["detected_after_ms"].is_null() && late["resumed_after_ms"].is_null());
+    }
+}
