@@ -99,6 +99,8 @@ fn find_scenario(spec: &str) -> Result<PathBuf, String> {
             candidates.push(root.join("config/scenarios").join(&file));
         }
     }
+    // The source tree this binary was built from (a build with its own target dir).
+    candidates.push(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/scenarios").join(&file));
     candidates.into_iter().find(|p| p.is_file()).ok_or_else(|| {
         format!("no scenario {spec:?}: not a file, and not in config/scenarios or /etc/safenav/scenarios")
     })

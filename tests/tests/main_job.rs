@@ -1,0 +1,55 @@
+//! The main job end to end: `safenav run` with the whole multi-process stack on the
+//! simulator, faults injected with real signals and a real device unplug, then
+//! `safenav replay` of its recording.
+
+use safenav_tests::harness::bin;
+use std::process::Command;
+
+fn json(path: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())))
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// The straight scenario (no obstacles) with the EKF killed, the NMPC hung for a second
+/// and the LiDAR unplugged for a second: the robot stops for each, comes back, reaches its
+/// goal, and its estimate carries across the EKF's restart.
+#[test]
+fn a_run_survives_injected_faults_and_replays() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let status = Command::new(bin("safenav"))
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+        .args(["run", "--scenario", "straight", "--headless", "--json", "--timeout", "80", "--out"])
+        .arg(&out)
+        .args(["--inject", "kill:ekf@4", "--inject", "stop:nmpc@9+1", "--inject", "unplug:rplidar@14+1"])
+        .stdout(std::process::Stdio::null())
+        .status()
+        .unwrap();
+    let report = json(&out.join("report.json"));
+    assert!(status.success(), "safenav run: {status}; report {report}");
+    assert_eq!(report["reached_goal"], true);
+    assert_eq!(report["collisions"], 0);
+    assert_eq!(report["restarts"]["ekf"], 1, "{}", report["restarts"]);
+    let faults = report["faults"].as_array().unwrap();
+    assert_eq!(faults.len(), 3);
+    for f in faults {
+        let ms = |k: &str| f[k].as_f64().unwrap_or_else(|| panic!("{k} missing in {f}"));
+        // Generous bounds: debug builds on a loaded machine. The watchdog's own budget is
+        // 100 ms for a command and 400 ms for a scan; the stack comes back within seconds.
+        assert!(ms("detected_after_ms") < 1_000.0, "{f}");
+        assert!(ms("stopped_after_ms") < 1_000.0, "{f}");
+        assert!(ms("resumed_after_ms") < 10_000.0, "{f}");
+        assert!(ms("resumed_after_ms") > ms("stopped_after_ms"), "{f}");
+    }
+    let pos = report["estimation"]["position_error_m"]["mean"].as_f64().unwrap();
+    assert!(pos < 0.10, "position error {pos} m across the EKF's restart");
+
+    let replay = Command::new(bin("safenav")).arg("replay").arg(&out).arg("--json").output().unwrap();
+    assert!(replay.status.success(), "{}", String::from_utf8_lossy(&replay.stderr));
+    let again = json(&out.join("replay/report.json"));
+    assert_eq!(again["path_error_m"], report["path_error_m"], "the replay's path is the recorded one");
+    let agreement = &again["agreement_with_the_run"];
+    assert!(agreement["commands"].as_u64().unwrap() > 100, "{agreement}");
+    let replayed = again["estimation"]["position_error_m"]["mean"].as_f64().unwrap();
+    assert!(replayed < 0.10, "replayed position error {replayed} m");
+}
