@@ -23,12 +23,11 @@ use safenav_ekf::estimator::Estimator;
 use safenav_nmpc::config::NmpcConfig;
 use safenav_nmpc::controller::Controller;
 use safenav_nmpc::service::{control_step, fill_command};
-use safenav_rplidar::scan::{Assembler, RplidarConfig as LidarDriverConfig};
+use safenav_rplidar::scan::Assembler;
 use safenav_sim::emulator::rplidar::{RplidarConfig as LidarDeviceConfig, standard_node};
-use safenav_sim::radar::RadarModel;
 use safenav_sim::robot::Robot;
 use safenav_sim::scenario::Scenario;
-use safenav_sim::sensors::{ImuModel, LidarModel, Snapshot};
+use safenav_sim::sensors::Snapshot;
 use safenav_watchdog::{Watchdog, WatchdogConfig};
 
 const PHYSICS_DT_NS: u64 = 5_000_000;
@@ -119,15 +118,15 @@ pub fn simulate(
     let mut rng_imu = StdRng::seed_from_u64(sc.seed ^ 0xb055);
     let mut rng_radar = StdRng::seed_from_u64(sc.seed ^ 0xa121);
 
-    let lidar_model = LidarModel::default();
+    let lidar_model = sc.lidar_model();
     let lidar_device = LidarDeviceConfig::default();
     let sample_s = lidar_device.sample_rate.standard_us as f64 * 1e-6;
     let step_deg = 360.0 * lidar_device.scan_hz * sample_s;
     let (mut lidar_angle, mut lidar_next_s) = (0.0f64, 0.0f64);
-    let mut assembler = Assembler::new(LidarDriverConfig::default());
-    let mut imu_model = ImuModel::default();
-    let radar_model = RadarModel::default();
-    let radar_driver = safenav_a121::config::A121Config::default();
+    let mut assembler = Assembler::new(sc.lidar_driver());
+    let mut imu_model = sc.imu_model();
+    let radar_model = sc.radar_model();
+    let radar_driver = sc.radar_driver();
 
     let goal = sc.goal.waypoints.last().copied().unwrap_or([sc.robot.start[0], sc.robot.start[1]]);
     let mut est = Estimator::new(cfg.ekf, EPOCH_NS);

@@ -559,14 +559,10 @@ fn min_range(d: &Data, root: &Area<'_>) -> Result<Drawn, Box<dyn std::error::Err
     Ok(Drawn::Yes)
 }
 
-fn in_blind_sector(bearing: f64) -> bool {
-    (0.0..FRAC_PI_2).contains(&bearing)
-}
-
 fn blind_spot_error(d: &Data, root: &Area<'_>) -> Result<Drawn, Box<dyn std::error::Error>> {
     let rec = d.rec;
     let blind = |stamp: u64| {
-        rec.truth_at(stamp).filter(|t| in_blind_sector(t.min_range_bearing_rad) && t.min_range_m.is_finite())
+        rec.truth_at(stamp).filter(|t| d.sc.in_blind_sector(t.min_range_bearing_rad) && t.min_range_m.is_finite())
     };
     let ekf: Vec<(f64, f64)> = rec
         .states

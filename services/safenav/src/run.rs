@@ -150,9 +150,17 @@ pub fn run(args: &RunArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::erro
         }
         std::thread::sleep(Duration::from_millis(20));
     }
-    procs.push(spec("lidar", "safenav-rplidar", vec![s("--device"), format!("{dev_s}/rplidar")]));
+    procs.push(spec(
+        "lidar",
+        "safenav-rplidar",
+        vec![s("--device"), format!("{dev_s}/rplidar"), s("--config"), configs.rplidar],
+    ));
     procs.push(spec("imu", "safenav-bno055", vec![s("--device"), format!("{dev_s}/bno055")]));
-    procs.push(spec("radar", "safenav-a121", vec![s("--device"), format!("{dev_s}/a121")]));
+    procs.push(spec(
+        "radar",
+        "safenav-a121",
+        vec![s("--device"), format!("{dev_s}/a121"), s("--config"), configs.a121],
+    ));
     procs.push(spec("ekf", "safenav-ekf", vec![s("--config"), configs.ekf]));
     procs.push(spec("nmpc", "safenav-nmpc", vec![s("--config"), configs.nmpc]));
     procs.push(spec("watchdog", "safenav-watchdog", vec![]));
@@ -232,17 +240,24 @@ fn run_fast(args: &RunArgs, sc: &Scenario, out: &Path) -> Result<i32, Box<dyn st
 struct Configs {
     ekf: String,
     nmpc: String,
+    rplidar: String,
+    a121: String,
 }
 
-/// Per-run service configs: start pose and goal come from the scenario.
+/// Per-run service configs: start pose and goal come from the scenario, and the drivers'
+/// blind sector and radar mounting from its `[sensors]`.
 fn write_configs(sc: &Scenario, dir: &Path) -> std::io::Result<Configs> {
     let [x, y, yaw] = sc.robot.start;
     let ekf = dir.join("ekf.toml");
     std::fs::write(&ekf, format!("start = [{x:?}, {y:?}, {yaw:?}]\n"))?;
     let nmpc = dir.join("nmpc.toml");
     std::fs::write(&nmpc, crate::nmpc_config::for_scenario(sc))?;
+    let (rplidar_text, a121_text) = sc.driver_configs();
+    let (rplidar, a121) = (dir.join("rplidar.toml"), dir.join("a121.toml"));
+    std::fs::write(&rplidar, rplidar_text)?;
+    std::fs::write(&a121, a121_text)?;
     let p = |p: PathBuf| p.to_string_lossy().into_owned();
-    Ok(Configs { ekf: p(ekf), nmpc: p(nmpc) })
+    Ok(Configs { ekf: p(ekf), nmpc: p(nmpc), rplidar: p(rplidar), a121: p(a121) })
 }
 
 /// How a run ended.
@@ -434,7 +449,7 @@ fn build_report(
         if let Some(t) = rec.truth_at(s.header.stamp_ns) {
             pos.push((s.pose.x - t.pose.x).hypot(s.pose.y - t.pose.y));
             vel.push((s.speed_mps - t.speed_mps).abs());
-            let in_blind = t.min_range_bearing_rad < std::f64::consts::FRAC_PI_2 && t.min_range_m.is_finite();
+            let in_blind = sc.in_blind_sector(t.min_range_bearing_rad) && t.min_range_m.is_finite();
             if in_blind && s.min_range_m.is_finite() {
                 blind_ekf.push((s.min_range_m - t.min_range_m).abs());
             }
@@ -442,7 +457,7 @@ fn build_report(
     }
     for &LidarMin { stamp_ns: stamp, range_m: lidar_min } in &rec.lidar_min {
         if let Some(t) = rec.truth_at(stamp)
-            && t.min_range_bearing_rad < std::f64::consts::FRAC_PI_2
+            && sc.in_blind_sector(t.min_range_bearing_rad)
             && t.min_range_m.is_finite()
             && lidar_min.is_finite()
         {

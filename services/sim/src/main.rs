@@ -20,7 +20,7 @@ use safenav_sim::emulator::{Fault, a121, bno055, rplidar};
 use safenav_sim::radar::RadarModel;
 use safenav_sim::robot::Robot;
 use safenav_sim::scenario::Scenario;
-use safenav_sim::sensors::{ImuModel, LidarModel, Snapshot};
+use safenav_sim::sensors::Snapshot;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -109,12 +109,11 @@ fn run(rt: &mut Runtime, sc: &Scenario, links: &std::path::Path, faults: &[(Stri
     {
         let (snap, stop, link, faults) =
             (snapshot.clone(), stop.clone(), links.join("rplidar"), for_device(faults, "rplidar"));
-        let seed = sc.seed;
+        let (seed, model) = (sc.seed, sc.lidar_model());
         threads.push(
             std::thread::Builder::new()
                 .name("emu-rplidar".into())
                 .spawn(move || {
-                    let model = LidarModel::default();
                     let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0x11da);
                     let mut measure =
                         |_t: f64, deg: f64| model.measure(&snap.read().expect("snapshot lock"), deg, &mut rng);
@@ -128,12 +127,11 @@ fn run(rt: &mut Runtime, sc: &Scenario, links: &std::path::Path, faults: &[(Stri
     {
         let (snap, stop, link, faults) =
             (snapshot.clone(), stop.clone(), links.join("bno055"), for_device(faults, "bno055"));
-        let seed = sc.seed;
+        let (seed, mut model) = (sc.seed, sc.imu_model());
         threads.push(
             std::thread::Builder::new()
                 .name("emu-bno055".into())
                 .spawn(move || {
-                    let mut model = ImuModel::default();
                     let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0xb055);
                     let mut reading =
                         |_t: f64, dt: f64| model.measure(&snap.read().expect("snapshot lock"), dt, &mut rng);
@@ -148,13 +146,12 @@ fn run(rt: &mut Runtime, sc: &Scenario, links: &std::path::Path, faults: &[(Stri
     {
         let (snap, stop, link, faults) =
             (snapshot.clone(), stop.clone(), links.join("a121"), for_device(faults, "a121"));
-        let seed = sc.seed;
+        // The sensor sees beyond the driver's window (9.6 m unambiguous at 15.6 MHz).
+        let (seed, model) = (sc.seed, RadarModel { range_max_m: 7.0, ..sc.radar_model() });
         threads.push(
             std::thread::Builder::new()
                 .name("emu-a121".into())
                 .spawn(move || {
-                    // The sensor sees beyond the driver's window (9.6 m unambiguous at 15.6 MHz).
-                    let model = RadarModel { range_max_m: 7.0, ..RadarModel::default() };
                     let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0xa121);
                     let mut targets = |_t: f64| model.measure(&snap.read().expect("snapshot lock"), &mut rng);
                     let clock = move || start.elapsed().as_secs_f64();
