@@ -308,38 +308,10 @@ pub fn simulate(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::evaluate;
 
     fn scenario(name: &str) -> Scenario {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../../config/scenarios/{name}.toml"));
         safenav_runtime::config::load(Some(&path)).expect("shipped scenario parses")
-    }
-
-    /// Every shipped scenario where a path exists: goal reached, never touched, and the
-    /// clearance held to d_safe within the estimator's error (the NMPC keeps d ≥ 0.5 m to
-    /// the *estimated* obstacles; measured 0.49 m to the true ones in `experiment`).
-    #[test]
-    fn every_scenario_reaches_its_goal_safely_in_fast_mode() {
-        for name in ["straight", "experiment"] {
-            let sc = scenario(name);
-            let cfg = Configs::for_scenario(&sc).unwrap();
-            let (rec, outcome) = simulate(&sc, cfg, sc.duration_s, |_, _| {});
-            let clearance: Vec<f64> = rec.truth.iter().map(|t| t.min_range_m).collect();
-            let least = clearance.iter().copied().fold(f64::INFINITY, f64::min);
-            assert!(outcome.reached, "{name}: goal not reached in {} s", sc.duration_s);
-            assert_eq!(evaluate::collisions(&clearance, sc.robot.radius_m), 0, "{name}: collision");
-            assert!(least >= 0.47, "{name}: clearance {least:.3} m");
-            // The estimate stays on the truth: the paper's 0.367 m is the bar to beat.
-            let err: Vec<f64> = rec
-                .states
-                .iter()
-                .filter_map(|s| {
-                    rec.truth_at(s.header.stamp_ns).map(|t| (s.pose.x - t.pose.x).hypot(s.pose.y - t.pose.y))
-                })
-                .collect();
-            let mean = err.iter().sum::<f64>() / err.len() as f64;
-            assert!(mean < 0.10, "{name}: position error {mean:.3} m");
-        }
     }
 
     #[test]

@@ -10,6 +10,8 @@
 mod emulate;
 mod evaluate;
 mod fast;
+#[cfg(test)]
+mod fast_scenarios;
 mod json;
 mod latency;
 mod nmpc_config;

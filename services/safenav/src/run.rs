@@ -417,6 +417,14 @@ fn stop_all(procs: &mut [Supervised]) {
     }
 }
 
+/// How often the watchdog entered `halted` (the NMPC found no feasible path).
+pub fn halts(safety: &[SafetyState]) -> usize {
+    safety
+        .windows(2)
+        .filter(|w| w[1].mode == SafetyMode::Halted.code() && w[0].mode != SafetyMode::Halted.code())
+        .count()
+}
+
 fn build_report(
     sc: &Scenario,
     rec: &Record,
@@ -485,11 +493,7 @@ fn build_report(
     let pct =
         |v: &[f64]| evaluate::percentiles(v).map(|p: Percentiles| json!({"p50": p.p50, "p99": p.p99, "max": p.max}));
     let watchdog = rec.health.iter().rev().find(|h| h.service == Producer::Watchdog.code());
-    let halts = rec
-        .safety
-        .windows(2)
-        .filter(|w| w[1].mode == SafetyMode::Halted.code() && w[0].mode != SafetyMode::Halted.code())
-        .count();
+    let halts = halts(&rec.safety);
     json!({
         "scenario": sc.name,
         "reached_goal": outcome.reached,

@@ -1,0 +1,173 @@
+//! Every shipped scenario (`config/scenarios/*.toml`) in fast mode, one test each, so that
+//! they run in parallel and a failure names its scenario; and a check that no scenario
+//! file lacks its test.
+//!
+//! The bar, for every scenario where a path exists: the goal reached within the
+//! scenario's time, never touched, the clearance held to d_safe within the estimator's
+//! error (the NMPC keeps d ≥ 0.5 m to the *estimated* obstacles; 0.47 m to the true ones
+//! is the tolerance), and the estimate on the truth (mean position error below 0.10 m; the
+//! paper's 0.367 m is the bar to beat).
+//!
+//! Scenarios the stack does not yet pass are tested all the same, `#[ignore]`d with what
+//! goes wrong (`cargo test -p safenav fast_scenarios -- --ignored` runs them).
+
+use crate::evaluate;
+use crate::fast::{Configs, simulate};
+use crate::record::Record;
+use crate::run::{Outcome, halts};
+use ipc_types::SafetyMode;
+use safenav_sim::scenario::Scenario;
+use std::path::PathBuf;
+
+fn dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../config/scenarios")
+}
+
+fn scenario(name: &str) -> Scenario {
+    safenav_runtime::config::load(Some(&dir().join(format!("{name}.toml")))).expect("shipped scenario parses")
+}
+
+/// What one run showed, for the assertions.
+struct Run {
+    sc: Scenario,
+    rec: Record,
+    outcome: Outcome,
+    /// Least true clearance (robot centre to the nearest obstacle surface).
+    clearance_m: f64,
+    collisions: usize,
+    position_error_m: f64,
+    halts: usize,
+}
+
+/// Runs `name` for `limit_s` simulated seconds (its duration when `None`).
+fn run(name: &str, limit_s: Option<f64>) -> Run {
+    let sc = scenario(name);
+    let cfg = Configs::for_scenario(&sc).unwrap();
+    let (rec, outcome) = simulate(&sc, cfg, limit_s.unwrap_or(sc.duration_s), |_, _| {});
+    let clearance: Vec<f64> = rec.truth.iter().map(|t| t.min_range_m).collect();
+    let err: Vec<f64> = rec
+        .states
+        .iter()
+        .filter_map(|s| rec.truth_at(s.header.stamp_ns).map(|t| (s.pose.x - t.pose.x).hypot(s.pose.y - t.pose.y)))
+        .collect();
+    Run {
+        clearance_m: clearance.iter().copied().fold(f64::INFINITY, f64::min),
+        collisions: evaluate::collisions(&clearance, sc.robot.radius_m),
+        position_error_m: err.iter().sum::<f64>() / err.len().max(1) as f64,
+        halts: halts(&rec.safety),
+        sc,
+        rec,
+        outcome,
+    }
+}
+
+/// Safe all along: never touched, d_safe held within tolerance, the estimate on the truth.
+fn assert_safe(name: &str, r: &Run) {
+    assert_eq!(r.collisions, 0, "{name}: collision");
+    assert!(r.clearance_m >= 0.47, "{name}: clearance {:.3} m", r.clearance_m);
+    assert!(r.position_error_m < 0.10, "{name}: position error {:.3} m", r.position_error_m);
+}
+
+/// The standard bar: the goal reached within the scenario's time, safely.
+fn reaches_its_goal_safely(name: &str) -> Run {
+    let r = run(name, None);
+    assert!(r.outcome.reached, "{name}: goal not reached in {} s", r.sc.duration_s);
+    assert_safe(name, &r);
+    r
+}
+
+macro_rules! scenario_tests {
+    ($($(#[$attr:meta])* $test:ident => $name:literal $(with $check:expr)?;)*) => {
+        $(
+            $(#[$attr])*
+            #[test]
+            fn $test() {
+                #[allow(unused_variables)]
+                let r = reaches_its_goal_safely($name);
+                $( ($check)(&r); )?
+            }
+        )*
+        /// The scenarios with a test above.
+        const TESTED: &[&str] = &[$($name),*];
+    };
+}
+
+scenario_tests! {
+    straight => "straight";
+    experiment => "experiment";
+    blind_spot_worker => "blind-spot-worker";
+    varying_speeds => "varying-speeds";
+    person_from_behind => "person-from-behind";
+    blocked_corridor => "blocked-corridor" with blocked_then_resumed;
+    #[ignore = "stack: 0.5 m boxes are tracked as circles fitted to their visible faces (corners \
+                0.10 m outside), so the robot passes corners at 0.35-0.37 m; 16-28 halts though a \
+                path exists; with seed 1 it stops on the estimated goal 0.13 m from the true one \
+                (estimate error 0.085 m mean), other placements and seeds deadlock halted in front \
+                of the first cube (see the scenario file)"]
+    three_cubes => "three-cubes";
+    #[ignore = "stack: the worker is only tracked by the radar in the blind sector, and range-only \
+                updates let the track slide along its range circle until it is dropped; the robot \
+                drives on to 0.41 m from the worker and then stays halted for good (inside d_safe, \
+                the planner reports no passable side and nothing moves it out)"]
+    blind_spot_detour => "blind-spot-detour";
+}
+
+/// blocked-corridor: halted while the person blocks the corridor, never past them before
+/// they leave, then on to the goal by itself.
+fn blocked_then_resumed(r: &Run) {
+    let person = &r.sc.people[0];
+    assert!(r.halts >= 1, "blocked-corridor: never halted");
+    let halted_while_blocked = r
+        .rec
+        .safety
+        .iter()
+        .any(|s| s.mode == SafetyMode::Halted.code() && r.rec.secs(s.header.stamp_ns) < person.leave_s);
+    assert!(halted_while_blocked, "blocked-corridor: no halt while the corridor was blocked");
+    // Never squeezed past: in front of the blocker until they left.
+    let passed = r
+        .rec
+        .truth
+        .iter()
+        .filter(|t| t.sim_time_s < person.leave_s)
+        .map(|t| t.pose.x)
+        .fold(f64::NEG_INFINITY, f64::max);
+    assert!(passed < person.path[0][0] - person.radius_m, "blocked-corridor: at x = {passed:.2} m before they left");
+    let t = r.outcome.time_to_goal_s.unwrap();
+    assert!(t > person.leave_s, "blocked-corridor: goal at {t:.1} s, before the blocker left");
+    let last = r.rec.safety.last().unwrap();
+    assert_eq!(last.mode, SafetyMode::Run.code(), "blocked-corridor: resumed, not still halted");
+}
+
+/// long-run: the whole 260+ s in release builds (`cargo test --release`); in debug builds,
+/// where that takes about a minute (100 simulated seconds take 18 s), the first 100 s:
+/// safe all along and on its way.
+#[test]
+fn long_run() {
+    if cfg!(debug_assertions) {
+        let r = run("long-run", Some(100.0));
+        assert_safe("long-run", &r);
+        // On its way: most of the first 12 m lap driven (100 s at 0.15 m/s is 15 m).
+        let driven: f64 =
+            r.rec.truth.windows(2).map(|w| (w[1].pose.x - w[0].pose.x).hypot(w[1].pose.y - w[0].pose.y)).sum();
+        assert!(driven > 10.0, "long-run: {driven:.1} m driven in 100 s");
+    } else {
+        let r = reaches_its_goal_safely("long-run");
+        let t = r.outcome.time_to_goal_s.unwrap();
+        assert!(t >= 260.0, "long-run: goal at {t:.0} s, the run is meant to last 260 s or more");
+    }
+}
+
+/// No scenario file goes untested.
+#[test]
+fn every_shipped_scenario_has_a_test() {
+    let mut shipped: Vec<String> = std::fs::read_dir(dir())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .map(|p| p.file_stem().unwrap().to_string_lossy().into_owned())
+        .collect();
+    shipped.sort();
+    let mut tested: Vec<String> = TESTED.iter().chain(["long-run"].iter()).map(|s| s.to_string()).collect();
+    tested.sort();
+    assert_eq!(shipped, tested, "config/scenarios/*.toml and the tests in fast_scenarios.rs differ");
+}
