@@ -164,9 +164,17 @@ pub fn run(args: &RunArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::erro
         }
         std::thread::sleep(Duration::from_millis(20));
     }
-    procs.push(spec("lidar", "safenav-rplidar", vec![s("--device"), format!("{dev_s}/rplidar")]));
+    procs.push(spec(
+        "lidar",
+        "safenav-rplidar",
+        vec![s("--device"), format!("{dev_s}/rplidar"), s("--config"), configs.rplidar],
+    ));
     procs.push(spec("imu", "safenav-bno055", vec![s("--device"), format!("{dev_s}/bno055")]));
-    procs.push(spec("radar", "safenav-a121", vec![s("--device"), format!("{dev_s}/a121")]));
+    procs.push(spec(
+        "radar",
+        "safenav-a121",
+        vec![s("--device"), format!("{dev_s}/a121"), s("--config"), configs.a121],
+    ));
     procs.push(spec("ekf", "safenav-ekf", vec![s("--config"), configs.ekf]));
     procs.push(spec("nmpc", "safenav-nmpc", vec![s("--config"), configs.nmpc]));
     procs.push(spec("watchdog", "safenav-watchdog", vec![]));
@@ -252,9 +260,12 @@ fn run_fast(args: &RunArgs, sc: &Scenario, out: &Path) -> Result<i32, Box<dyn st
 struct Configs {
     ekf: String,
     nmpc: String,
+    rplidar: String,
+    a121: String,
 }
 
-/// Per-run service configs: start pose and goal come from the scenario.
+/// Per-run service configs: start pose and goal come from the scenario, and the drivers'
+/// blind sector and radar mounting from its `[sensors]`.
 fn write_configs(sc: &Scenario, dir: &Path) -> std::io::Result<Configs> {
     let [x, y, yaw] = sc.robot.start;
     let ekf = dir.join("ekf.toml");
@@ -265,8 +276,12 @@ fn write_configs(sc: &Scenario, dir: &Path) -> std::io::Result<Configs> {
     std::fs::write(&ekf, format!("start = [{x:?}, {y:?}, {yaw:?}]\nresume_file = {:?}\n", resume.to_string_lossy()))?;
     let nmpc = dir.join("nmpc.toml");
     std::fs::write(&nmpc, crate::nmpc_config::for_scenario(sc))?;
+    let (rplidar_text, a121_text) = sc.driver_configs();
+    let (rplidar, a121) = (dir.join("rplidar.toml"), dir.join("a121.toml"));
+    std::fs::write(&rplidar, rplidar_text)?;
+    std::fs::write(&a121, a121_text)?;
     let p = |p: PathBuf| p.to_string_lossy().into_owned();
-    Ok(Configs { ekf: p(ekf), nmpc: p(nmpc) })
+    Ok(Configs { ekf: p(ekf), nmpc: p(nmpc), rplidar: p(rplidar), a121: p(a121) })
 }
 
 /// How a run ended.
@@ -511,6 +526,14 @@ fn stop_all(procs: &mut [Supervised]) {
     }
 }
 
+/// How often the watchdog entered `halted` (the NMPC found no feasible path).
+pub fn halts(safety: &[SafetyState]) -> usize {
+    safety
+        .windows(2)
+        .filter(|w| w[1].mode == SafetyMode::Halted.code() && w[0].mode != SafetyMode::Halted.code())
+        .count()
+}
+
 pub(crate) fn build_report(
     sc: &Scenario,
     rec: &Record,
@@ -543,7 +566,7 @@ pub(crate) fn build_report(
         if let Some(t) = rec.truth_interp(s.header.stamp_ns) {
             pos.push((s.pose.x - t.pose.x).hypot(s.pose.y - t.pose.y));
             vel.push((s.speed_mps - t.speed_mps).abs());
-            let in_blind = t.min_range_bearing_rad < std::f64::consts::FRAC_PI_2 && t.min_range_m.is_finite();
+            let in_blind = sc.in_blind_sector(t.min_range_bearing_rad) && t.min_range_m.is_finite();
             if in_blind && s.min_range_m.is_finite() {
                 blind_ekf.push((s.min_range_m - t.min_range_m).abs());
             }
@@ -551,7 +574,7 @@ pub(crate) fn build_report(
     }
     for &LidarMin { stamp_ns: stamp, range_m: lidar_min } in &rec.lidar_min {
         if let Some(t) = rec.truth_at(stamp)
-            && t.min_range_bearing_rad < std::f64::consts::FRAC_PI_2
+            && sc.in_blind_sector(t.min_range_bearing_rad)
             && t.min_range_m.is_finite()
             && lidar_min.is_finite()
         {
@@ -581,11 +604,7 @@ pub(crate) fn build_report(
     let pct =
         |v: &[f64]| evaluate::percentiles(v).map(|p: Percentiles| json!({"p50": p.p50, "p99": p.p99, "max": p.max}));
     let watchdog = rec.health.iter().rev().find(|h| h.service == Producer::Watchdog.code());
-    let halts = rec
-        .safety
-        .windows(2)
-        .filter(|w| w[1].mode == SafetyMode::Halted.code() && w[0].mode != SafetyMode::Halted.code())
-        .count();
+    let halts = halts(&rec.safety);
     json!({
         "scenario": sc.name,
         "reached_goal": outcome.reached,
