@@ -2,7 +2,7 @@
 
 use crate::filter::FilterNoise;
 use crate::tracker::TrackerConfig;
-use safenav_runtime::config::{Config, Invalid, non_negative, positive};
+use safenav_runtime::config::{Config, Invalid, positive};
 use serde::Deserialize;
 
 /// Where the published position and velocity come from.
@@ -81,8 +81,6 @@ impl Config for EkfConfig {
         positive("tracker.lidar_sigma_m", self.tracker.lidar_sigma_m)?;
         positive("tracker.radar_sigma_m", self.tracker.radar_sigma_m)?;
         positive("tracker.coast_s", self.tracker.coast_s)?;
-        non_negative("tracker.unobserved_velocity_tau_s", self.tracker.unobserved_velocity_tau_s)?;
-        non_negative("tracker.unobserved_after_s", self.tracker.unobserved_after_s)?;
         if self.tracker.min_cluster_points == 0 {
             return Err(Invalid::new("tracker.min_cluster_points", "must be at least 1"));
         }

@@ -30,13 +30,6 @@ pub struct TrackerConfig {
     pub tentative_s: f64,
     pub coast_s: f64,
     pub blind_coast_s: f64,
-    /// A track in the LiDAR's blind sector that it has not seen for `unobserved_after_s`
-    /// (only the radar's range reaches it there) keeps its velocity only with this time constant
-    /// (s): a range says nothing about motion across it, and a person who walked into the
-    /// blind spot usually stops there. Kept at full speed, the track would slide along its
-    /// range circle away from where the person stands (measured 0.8 m in 8 s).
-    pub unobserved_velocity_tau_s: f64,
-    pub unobserved_after_s: f64,
 }
 
 impl Default for TrackerConfig {
@@ -53,8 +46,6 @@ impl Default for TrackerConfig {
             tentative_s: 0.6,
             coast_s: 1.5,
             blind_coast_s: 8.0,
-            unobserved_velocity_tau_s: 1.0,
-            unobserved_after_s: 0.3,
         }
     }
 }
@@ -76,10 +67,6 @@ pub struct Track {
     pub last_sensor: SensorKind,
     pub born_s: f64,
     pub updated_s: f64,
-    /// When the LiDAR last updated it.
-    pub lidar_s: f64,
-    /// In the LiDAR's blind sector (or beyond its range) at the last scan.
-    pub hidden: bool,
     pub hits: u32,
 }
 
@@ -300,20 +287,7 @@ impl Tracker {
             qm[(j, i)] = dt3 / 2.0 * q;
             qm[(j, j)] = dt2 * q;
         }
-        // Unobserved by the LiDAR: velocity decays as exp(-dt/τ) (Ornstein-Uhlenbeck), the
-        // position moves by what that velocity covers, τ(1 - e^(-dt/τ)).
-        let tau = self.cfg.unobserved_velocity_tau_s;
-        let mut damped = f;
-        if tau > 0.0 {
-            let keep = (-dt / tau).exp();
-            damped[(0, 2)] = tau * (1.0 - keep);
-            damped[(1, 3)] = tau * (1.0 - keep);
-            damped[(2, 2)] = keep;
-            damped[(3, 3)] = keep;
-        }
-        let after = self.cfg.unobserved_after_s;
         for t in &mut self.tracks {
-            let f = if t.hidden && self.now_s - t.lidar_s > after { &damped } else { &f };
             t.x = f * t.x;
             t.p = f * t.p * f.transpose() + qm;
         }
@@ -370,7 +344,6 @@ impl Tracker {
         t.radius = 0.8 * t.radius + 0.2 * d.radius;
         t.last_sensor = SensorKind::Lidar;
         t.updated_s = now;
-        t.lidar_s = now;
         t.hits = t.hits.saturating_add(1);
     }
 
@@ -388,8 +361,6 @@ impl Tracker {
             last_sensor: SensorKind::Lidar,
             born_s: self.now_s,
             updated_s: self.now_s,
-            lidar_s: self.now_s,
-            hidden: false,
             hits: 1,
         });
         self.next_id += 1;
@@ -452,18 +423,16 @@ impl Tracker {
     pub fn prune(&mut self, robot: &Pose2D, coverage: &Coverage) {
         let now = self.now_s;
         let cfg = self.cfg.clone();
-        for t in &mut self.tracks {
-            let (dx, dy) = (t.x[0] - robot.x, t.x[1] - robot.y);
-            let bearing = dy.atan2(dx) - robot.yaw;
-            t.hidden = in_sector(bearing, coverage.blind_start, coverage.blind_width)
-                || (dx * dx + dy * dy).sqrt() > coverage.lidar_max_m;
-        }
         self.tracks.retain(|t| {
             let age = now - t.updated_s;
             if !t.confirmed() {
                 return age <= cfg.tentative_s;
             }
-            age <= if t.hidden { cfg.blind_coast_s } else { cfg.coast_s }
+            let (dx, dy) = (t.x[0] - robot.x, t.x[1] - robot.y);
+            let bearing = dy.atan2(dx) - robot.yaw;
+            let hidden = in_sector(bearing, coverage.blind_start, coverage.blind_width)
+                || (dx * dx + dy * dy).sqrt() > coverage.lidar_max_m;
+            age <= if hidden { cfg.blind_coast_s } else { cfg.coast_s }
         });
         // A coasting track slows down: an unobserved person is more likely to stand still
         // than to keep walking forever.

@@ -98,19 +98,17 @@ scenario_tests! {
     blind_spot_worker => "blind-spot-worker";
     varying_speeds => "varying-speeds";
     person_from_behind => "person-from-behind";
-    #[ignore = "stack: walls are not obstacles for the NMPC (the tracker drops clusters wider than \
-                1 m as structure, nothing else tells the controller about them): while it is held \
-                before the person, the robot's manoeuvres take it to 0.17 m of the corridor's wall, \
-                a touch. A path exists"]
     blocked_corridor => "blocked-corridor" with blocked_then_resumed;
     #[ignore = "stack: 0.5 m boxes are tracked as circles fitted to their visible faces (corners \
-                0.10 m outside), so the robot passes corners at 0.36-0.41 m, then halts in front \
-                of the cubes and never reaches the goal though a path exists (see the scenario file)"]
+                0.10 m outside), so the robot passes corners at 0.35-0.37 m; 16-28 halts though a \
+                path exists; with seed 1 it stops on the estimated goal 0.13 m from the true one \
+                (estimate error 0.085 m mean), other placements and seeds deadlock halted in front \
+                of the first cube (see the scenario file)"]
     three_cubes => "three-cubes";
-    #[ignore = "stack: the robot detours round a worker only the radar sees, ends 0.41 m from them \
-                and stays halted for good: inside d_safe no plan is feasible and nothing moves it \
-                out (the blind-sector track itself now holds: range error 0.49 m against the \
-                sector-filtered LiDAR's 0.66 m)"]
+    #[ignore = "stack: the worker is only tracked by the radar in the blind sector, and range-only \
+                updates let the track slide along its range circle until it is dropped; the robot \
+                drives on to 0.41 m from the worker and then stays halted for good (inside d_safe, \
+                the planner reports no passable side and nothing moves it out)"]
     blind_spot_detour => "blind-spot-detour";
 }
 
