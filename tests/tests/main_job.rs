@@ -17,9 +17,17 @@ fn json(path: &std::path::Path) -> serde_json::Value {
 fn a_run_survives_injected_faults_and_replays() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
+    // The shipped straight run, with time for the faults and a debug build's slow start.
+    let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/scenarios/straight.toml");
+    let text = std::fs::read_to_string(shipped).unwrap();
+    assert!(text.contains("duration_s = 60.0"), "the test lengthens straight.toml's duration");
+    let scenario = dir.path().join("straight-long.toml");
+    std::fs::write(&scenario, text.replace("duration_s = 60.0", "duration_s = 150.0")).unwrap();
     let status = Command::new(bin("safenav"))
         .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
-        .args(["run", "--scenario", "straight", "--headless", "--json", "--timeout", "80", "--out"])
+        .args(["run", "--headless", "--json", "--timeout", "140", "--scenario"])
+        .arg(&scenario)
+        .arg("--out")
         .arg(&out)
         .args(["--inject", "kill:ekf@4", "--inject", "stop:nmpc@9+1", "--inject", "unplug:rplidar@14+1"])
         .stdout(std::process::Stdio::null())

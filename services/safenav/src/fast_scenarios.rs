@@ -100,10 +100,9 @@ scenario_tests! {
     person_from_behind => "person-from-behind";
     blocked_corridor => "blocked-corridor" with blocked_then_resumed;
     #[ignore = "stack: 0.5 m boxes are tracked as circles fitted to their visible faces (corners \
-                0.10 m outside), so the robot passes corners at 0.35-0.37 m; 16-28 halts though a \
-                path exists; with seed 1 it stops on the estimated goal 0.13 m from the true one \
-                (estimate error 0.085 m mean), other placements and seeds deadlock halted in front \
-                of the first cube (see the scenario file)"]
+                0.10 m outside), so the robot passes corners at 0.30-0.37 m, halts 6-28 times \
+                though a path exists and, in the fast run at seed 1, never reaches the goal \
+                (see the scenario file)"]
     three_cubes => "three-cubes";
     #[ignore = "stack: the worker is only tracked by the radar in the blind sector, and range-only \
                 updates let the track slide along its range circle until it is dropped; the robot \
