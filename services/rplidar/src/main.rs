@@ -13,7 +13,7 @@
 use clap::Parser;
 use ipc_types::{HealthState, LidarScan, Producer, Validate, now_ns};
 use safenav_rplidar::protocol::{
-    self as p, Capsule, Descriptor, ExpressDecoder, Health, HealthStatus, Info, Node, NodeStream, cmd, encode_request,
+    self as p, CapsuleStream, Descriptor, ExpressDecoder, Health, HealthStatus, Info, Node, NodeStream, cmd, encode_request,
 };
 use safenav_rplidar::scan::{Assembler, RplidarConfig, ScanMode};
 use safenav_runtime::exit;
@@ -200,8 +200,7 @@ impl Driver {
         let mut assembler = Assembler::new(self.cfg.clone());
         let mut nodes = NodeStream::default();
         let mut express = ExpressDecoder::default();
-        let mut capsule_buf: Vec<u8> = Vec::with_capacity(168);
-        let mut capsule_errors = 0u64;
+        let mut capsules = CapsuleStream::default();
         let stall = Duration::from_millis(self.cfg.stall_timeout_ms);
         let mut last_data = Instant::now();
         let mut buf = [0u8; 1024];
@@ -233,25 +232,9 @@ impl Driver {
             };
             match self.cfg.scan_mode {
                 ScanMode::Standard => nodes.push(&buf[..n], &mut on_node),
-                ScanMode::Express => {
-                    capsule_buf.extend_from_slice(&buf[..n]);
-                    while capsule_buf.len() >= 84 {
-                        let chunk: &[u8; 84] = capsule_buf[..84].try_into().expect("84 bytes");
-                        match Capsule::decode(chunk) {
-                            Ok(c) => {
-                                express.push(c, &mut on_node);
-                                capsule_buf.drain(..84);
-                            }
-                            Err(_) => {
-                                // Slide to the next possible sync nibble.
-                                capsule_errors += 1;
-                                capsule_buf.drain(..1);
-                            }
-                        }
-                    }
-                }
+                ScanMode::Express => capsules.push(&buf[..n], |c| express.push(c, &mut on_node)),
             }
-            let skipped = nodes.skipped_bytes + capsule_errors + assembler.implausible;
+            let skipped = nodes.skipped_bytes + capsules.skipped_bytes + assembler.implausible;
             if skipped != skipped_before {
                 self.rt.stats.counters[1] = skipped;
                 tracing::debug!(skipped, "resynchronised the sample stream");

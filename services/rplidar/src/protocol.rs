@@ -117,7 +117,16 @@ pub struct RequestParser {
     pub rejected: u64,
 }
 
+/// Most bytes a [`RequestParser`] holds between pushes: a request with a 255-byte payload
+/// short of its checksum.
+pub const REQUEST_MAX_HELD: usize = 3 + 255;
+
 impl RequestParser {
+    /// Bytes held for an incomplete request (≤ [`REQUEST_MAX_HELD`]).
+    pub fn buffered(&self) -> usize {
+        self.buf.len()
+    }
+
     pub fn push(&mut self, bytes: &[u8]) -> Vec<Request> {
         self.buf.extend_from_slice(bytes);
         let mut out = Vec::new();
@@ -387,7 +396,15 @@ fn plausible(b: &[u8]) -> Option<Node> {
     Node::decode(chunk).ok().filter(|n| n.angle_q6 < 360 * 64)
 }
 
+/// Most bytes a [`NodeStream`] holds between pushes: a node waiting for the one after it.
+pub const NODE_STREAM_MAX_HELD: usize = 9;
+
 impl NodeStream {
+    /// Bytes held for an incomplete node (≤ [`NODE_STREAM_MAX_HELD`]).
+    pub fn buffered(&self) -> usize {
+        self.buf.len()
+    }
+
     pub fn push(&mut self, bytes: &[u8], mut on_node: impl FnMut(Node)) {
         self.buf.extend_from_slice(bytes);
         let mut i = 0;
@@ -469,6 +486,44 @@ impl Capsule {
         Ok(Self { start: angle & 0x8000 != 0, start_angle_q6: angle & 0x7FFF, cabins })
     }
 }
+
+/// Host side: splits the EXPRESS_SCAN byte stream into capsules. A capsule that fails its
+/// sync or checksum costs one byte: the stream slides to the next possible sync nibble.
+#[derive(Debug, Default)]
+pub struct CapsuleStream {
+    buf: Vec<u8>,
+    /// Bytes skipped to regain sync.
+    pub skipped_bytes: u64,
+}
+
+impl CapsuleStream {
+    /// Bytes held for an incomplete capsule (< [`CAPSULE_LEN`]).
+    pub fn buffered(&self) -> usize {
+        self.buf.len()
+    }
+
+    pub fn push(&mut self, bytes: &[u8], mut on_capsule: impl FnMut(Capsule)) {
+        self.buf.extend_from_slice(bytes);
+        let mut i = 0;
+        while self.buf.len() - i >= CAPSULE_LEN {
+            let chunk: &[u8; CAPSULE_LEN] = self.buf[i..i + CAPSULE_LEN].try_into().expect("CAPSULE_LEN bytes");
+            match Capsule::decode(chunk) {
+                Ok(c) => {
+                    on_capsule(c);
+                    i += CAPSULE_LEN;
+                }
+                Err(_) => {
+                    self.skipped_bytes += 1;
+                    i += 1;
+                }
+            }
+        }
+        self.buf.drain(..i);
+    }
+}
+
+/// Bytes of one express-scan capsule.
+pub const CAPSULE_LEN: usize = 84;
 
 /// Host side: turns capsules into nodes the way Slamtec's SDK does (`_capsuleToNormal`):
 /// the 32 samples of a capsule are spread between its start angle and the next capsule's,
