@@ -147,6 +147,26 @@ pub enum Response {
     Status(Status),
 }
 
+impl Response {
+    /// The bytes the device sends: `BB LEN DATA…` or `EE STATUS` (data beyond 255 bytes,
+    /// which no register read returns, is cut).
+    pub fn encode(&self) -> Vec<u8> {
+        match self {
+            Self::Data(d) => {
+                let d = &d[..d.len().min(255)];
+                let mut out = vec![READ_OK, d.len() as u8];
+                out.extend_from_slice(d);
+                out
+            }
+            Self::Status(s) => vec![STATUS, s.code()],
+        }
+    }
+}
+
+/// [`parse_response`] decides (a response or an error) once it has this many bytes, so the
+/// host's receive buffer never needs more: `BB`, a length byte, 255 data bytes.
+pub const RESPONSE_MAX_LEN: usize = 2 + 255;
+
 /// What was wrong with the device's answer.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum ResponseError {
@@ -201,7 +221,15 @@ pub struct FrameParser {
     buf: Vec<u8>,
 }
 
+/// Most bytes a [`FrameParser`] holds between bytes: a 128-byte write short of its last byte.
+pub const FRAME_MAX_HELD: usize = 4 + MAX_LEN - 1;
+
 impl FrameParser {
+    /// Bytes held for an incomplete frame (≤ [`FRAME_MAX_HELD`]).
+    pub fn buffered(&self) -> usize {
+        self.buf.len()
+    }
+
     /// Drops a partial frame (the inter-byte timeout elapsed).
     pub fn abandon(&mut self) -> bool {
         let had = !self.buf.is_empty();
