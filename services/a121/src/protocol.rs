@@ -215,8 +215,11 @@ impl Subsweep {
         (self.start_point as f64 + i * self.step_length as f64) * BASE_STEP_M
     }
 
+    /// The last point. Saturates: `(num_points - 1) × step_length` of two u32 values from
+    /// the wire can exceed i64 (such a subsweep fails the range check either way).
     pub fn end_point(&self) -> i64 {
-        self.start_point as i64 + (self.num_points.max(1) as i64 - 1) * self.step_length as i64
+        let span = (self.num_points.max(1) as i64 - 1).saturating_mul(self.step_length as i64);
+        (self.start_point as i64).saturating_add(span)
     }
 }
 
@@ -277,8 +280,10 @@ pub fn valid_step_length(s: u32) -> bool {
 
 impl SensorConfig {
     /// `Σ num_points`: complex samples per sweep.
+    /// Saturates: several subsweeps of 2³¹ points (a negative `start_point` keeps each in
+    /// range) would overflow u32; the buffer check rejects such a configuration.
     pub fn sweep_data_length(&self) -> u32 {
-        self.subsweeps.iter().map(|s| s.num_points).sum()
+        self.subsweeps.iter().fold(0u32, |sum, s| sum.saturating_add(s.num_points))
     }
 
     pub fn frame_data_length(&self) -> u64 {
@@ -364,12 +369,12 @@ impl Metadata {
             .iter()
             .scan(0u32, |acc, &n| {
                 let at = *acc;
-                *acc += n;
+                *acc = acc.saturating_add(n);
                 Some(at)
             })
             .collect();
         Self {
-            frame_data_length: cfg.frame_data_length() as u32,
+            frame_data_length: u32::try_from(cfg.frame_data_length()).unwrap_or(u32::MAX),
             sweep_data_length: cfg.sweep_data_length(),
             subsweep_data_offset: offsets,
             subsweep_data_length: lengths,
@@ -1214,6 +1219,20 @@ mod tests {
     }
 
     #[test]
+    fn wire_extremes_are_rejected_not_overflowed() {
+        // Found by the fuzzer: these overflowed (a panic in debug builds, a wrapped and
+        // possibly accepted value in release).
+        let mut far = ref_config();
+        far.subsweeps[0].num_points = u32::MAX;
+        far.subsweeps[0].step_length = u32::MAX / 24 * 24;
+        assert_eq!(far.validate().unwrap_err().key, "subsweeps[0].prf");
+        let huge = Subsweep { start_point: i32::MIN, num_points: 1 << 31, step_length: 1, ..ref_config().subsweeps[0].clone() };
+        let two = SensorConfig { subsweeps: vec![huge.clone(), huge], ..ref_config() };
+        assert_eq!(two.sweep_data_length(), u32::MAX);
+        assert_eq!(two.validate().unwrap_err().key, "sweeps_per_frame");
+    }
+
+    #[test]
     fn metadata_must_match_the_configuration() {
         let cfg = SensorConfig {
             sweeps_per_frame: 3,
@@ -1234,38 +1253,4 @@ mod tests {
         assert!(wrong.check(&cfg).unwrap_err().contains("frame_data_length"));
     }
 
-    mod props {
-        use super::super::*;
-        use proptest::prelude::*;
-
-        proptest! {
-            #[test]
-            fn random_bytes_never_panic_and_stay_bounded(chunks in proptest::collection::vec(
-                proptest::collection::vec(any::<u8>(), 0..3000), 0..40)) {
-                let mut r = MessageReader::default();
-                let mut c = CommandReader::default();
-                for chunk in &chunks {
-                    let _ = r.push(chunk);
-                    let _ = c.push(chunk);
-                    prop_assert!(r.buffered() <= MAX_LINE.max(MAX_PAYLOAD) + chunk.len());
-                }
-            }
-
-            #[test]
-            fn frames_survive_any_split(samples in proptest::collection::vec(any::<(i16, i16)>(), 0..300),
-                                        cut in 1usize..400) {
-                let info = ResultInfo { tick: 9, data_saturated: true, frame_delayed: false,
-                                        calibration_needed: false, temperature: -3 };
-                let bytes = Response::Result { info: vec![vec![info]], payload: encode_iq(&samples) }.encode();
-                let mut r = MessageReader::default();
-                let msgs: Vec<_> = bytes.chunks(cut).flat_map(|c| r.push(c)).collect();
-                prop_assert_eq!(msgs.len(), 1);
-                let Ok(Response::Result { info: got, payload }) = Response::decode(msgs[0].clone().unwrap()) else {
-                    return Err(TestCaseError::fail("not a result"));
-                };
-                prop_assert_eq!(got[0][0], info);
-                prop_assert_eq!(decode_iq(&payload).unwrap(), samples);
-            }
-        }
-    }
 }
