@@ -1,6 +1,7 @@
 //! Scenario files (`config/scenarios/*.toml`): the world, the robot, its goal, the sensors'
-//! mounting and noise, and the run's duration. Every key except the obstacles has a
-//! default; an error names the file, line and key.
+//! mounting and noise, and the run's duration. Every key except the obstacles' has a
+//! default, but `goal.waypoints` needs at least one point (the goal), so an empty scenario
+//! is an error. An error names the file, line and key.
 //!
 //! ```toml
 //! name = "experiment"
@@ -210,6 +211,11 @@ impl Config for Scenario {
                 format!("at most {} obstacles and people in all", ipc_types::MAX_TRUTH_OBSTACLES),
             ));
         }
+        // An empty scenario (an empty file, or one without a goal) would run the whole stack
+        // for duration_s with the goal at the start: a run that proves nothing.
+        if self.goal.waypoints.is_empty() {
+            return Err(Invalid::new("goal.waypoints", "needs at least one point: the last one is the goal"));
+        }
         Ok(())
     }
 }
@@ -273,7 +279,7 @@ mod tests {
     #[test]
     fn a_scenario_builds_its_world() {
         let s = parse(
-            "name = \"t\"\n[robot]\nstart = [0.0, 0.0, 90.0]\n[[obstacles]]\nshape = \"circle\"\ncenter = [1.0, 0.0]\nradius_m = 0.1\n\
+            "name = \"t\"\n[goal]\nwaypoints = [[2.5, 0.0]]\n[robot]\nstart = [0.0, 0.0, 90.0]\n[[obstacles]]\nshape = \"circle\"\ncenter = [1.0, 0.0]\nradius_m = 0.1\n\
              [[obstacles]]\nshape = \"box\"\ncenter = [2.0, 0.0]\nsize = [0.5, 0.5]\n[[people]]\npath = [[1.0, 1.0], [1.0, -1.0]]\nappear_s = 5.0\n",
         )
         .unwrap();
@@ -298,6 +304,10 @@ mod tests {
         assert!(e.contains("people[0].path"), "{e}");
         let e = parse("duration_s = -1.0\n").unwrap_err();
         assert!(e.contains("duration_s"), "{e}");
+        for empty in ["", "name = \"nothing\"\n", "[goal]\nwaypoints = []\n"] {
+            let e = parse(empty).unwrap_err();
+            assert_eq!(e, "s.toml: key `goal.waypoints`: needs at least one point: the last one is the goal");
+        }
     }
 }
 
