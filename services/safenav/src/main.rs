@@ -132,13 +132,18 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: Cli) -> Result<i32, Box<dyn std::error::Error>> {
-    let domain = Domain::new(&cli.domain)?;
-    let ipc = Ipc::open("safenav-tool", &domain)?;
     let shutdown = Shutdown::install()?;
+    // Only the commands that look at a stack join its iceoryx2 domain. `run` makes its own,
+    // `run --fast`, `nmpc` and `emulate` need none: opening a node for them left iceoryx2
+    // files in the user's domain even when the command was refused (a bad scenario).
+    let ipc = || -> Result<Ipc, Box<dyn std::error::Error>> {
+        let domain = Domain::new(&cli.domain)?;
+        Ok(Ipc::open("safenav-tool", &domain)?)
+    };
     match cli.command {
-        Command::Topics { window, json } => topics(&ipc, &shutdown, window, json),
-        Command::Echo { topic, count, timeout, json } => echo(&ipc, &shutdown, &topic, count, timeout, json),
-        Command::Latency { duration, json } => latency::run(&ipc, &shutdown, duration, json),
+        Command::Topics { window, json } => topics(&ipc()?, &shutdown, window, json),
+        Command::Echo { topic, count, timeout, json } => echo(&ipc()?, &shutdown, &topic, count, timeout, json),
+        Command::Latency { duration, json } => latency::run(&ipc()?, &shutdown, duration, json),
         Command::Run(args) => run::run(&args, &shutdown),
         Command::Nmpc(NmpcCommand::Solve { instance, deployed, json }) => {
             let text = match std::fs::read_to_string(&instance) {
