@@ -1,0 +1,120 @@
+//! Issue #8, bad config at the binaries: every service started with a broken config file
+//! (wrong type, unknown key, impossible value, missing file), the simulator and
+//! `safenav run --fast` with a broken or empty scenario. Each must exit with the config code
+//! (78), say on stderr which file and which key, and start nothing: no iceoryx2 file of the
+//! test's domain appears, no run folder is written.
+//!
+//! The parser's side (every config type fuzzed) is `config.rs`.
+
+use safenav_runtime::exit;
+use safenav_tests::broken::{first_number_key, shipped, with_value};
+use safenav_tests::harness::{TestDomain, bin, ipc_files, wait_until};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// Long enough for a loaded CI machine; a config error takes milliseconds. A hang fails.
+const WITHIN: Duration = Duration::from_secs(20);
+
+/// The services that take `--config`, with the arguments each needs besides it.
+const SERVICES: &[(&str, &[&str])] = &[
+    ("rplidar", &["--device", "/nonexistent/safenav-rplidar"]),
+    ("bno055", &["--device", "/nonexistent/safenav-bno055"]),
+    ("a121", &["--device", "/nonexistent/safenav-a121"]),
+    ("ekf", &[]),
+    ("nmpc", &[]),
+    ("watchdog", &[]),
+    ("base", &[]),
+];
+
+/// One broken start: the binary exits 78 within [`WITHIN`], stderr names `file` and `key`,
+/// and the domain holds no iceoryx2 file.
+fn expect_refused(d: &TestDomain, binary: &str, args: &[&str], file: &Path, key: &str) {
+    let (status, _, stderr) = d.run(&bin(binary), args, WITHIN);
+    let what = format!("{binary} {args:?}");
+    assert_eq!(status.code(), Some(exit::CONFIG), "{what}: exit {status:?}, stderr:\n{stderr}");
+    assert!(stderr.contains(&file.display().to_string()), "{what}: stderr does not name the file:\n{stderr}");
+    assert!(stderr.contains(key), "{what}: stderr does not name `{key}`:\n{stderr}");
+    let left = ipc_files(d.name());
+    assert!(left.is_empty(), "{what}: a refused start created iceoryx2 files: {left:?}");
+}
+
+fn write(d: &TestDomain, name: &str, text: &str) -> PathBuf {
+    let path = d.dir().join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn every_service_refuses_a_broken_config() {
+    let d = TestDomain::new();
+    for &(svc, extra) in SERVICES {
+        let binary = format!("safenav-{svc}");
+        let text = shipped(&format!("{svc}.toml"));
+        let key = first_number_key(&text);
+        let broken = [
+            (write(&d, &format!("{svc}-type.toml"), &with_value(&text, &key, "\"oops\"")), key.clone()),
+            (write(&d, &format!("{svc}-unknown.toml"), &format!("{text}\nbogus_key = 1\n")), "bogus_key".to_owned()),
+            (d.dir().join(format!("{svc}-missing.toml")), "cannot read".to_owned()),
+        ];
+        for (file, key) in broken {
+            let mut args = vec!["--config", file.to_str().unwrap()];
+            args.extend(extra);
+            expect_refused(&d, &binary, &args, &file, &key);
+        }
+    }
+}
+
+#[test]
+fn nmpc_refuses_impossible_values() {
+    let d = TestDomain::new();
+    let text = shipped("nmpc.toml");
+    for (key, value) in [("constraints.d_safe_m", "-0.1"), ("constraints.v_max_mps", "0.0")] {
+        let file = write(&d, "nmpc.toml", &with_value(&text, key, value));
+        expect_refused(&d, "safenav-nmpc", &["--config", file.to_str().unwrap()], &file, key);
+    }
+}
+
+/// Broken scenarios: a wrong type, and an empty one.
+fn broken_scenarios(d: &TestDomain) -> Vec<(PathBuf, String)> {
+    let text = shipped("scenarios/straight.toml");
+    let key = first_number_key(&text);
+    vec![
+        (write(d, "BROKEN.toml", &with_value(&text, &key, "\"oops\"")), key),
+        (write(d, "EMPTY.toml", ""), "goal.waypoints".to_owned()),
+    ]
+}
+
+#[test]
+fn the_simulator_refuses_a_broken_scenario() {
+    let d = TestDomain::new();
+    let links = d.dir().join("links");
+    for (file, key) in broken_scenarios(&d) {
+        let args = ["--scenario", file.to_str().unwrap(), "--links", links.to_str().unwrap()];
+        expect_refused(&d, "safenav-sim", &args, &file, &key);
+        assert!(!links.exists(), "the simulator made its device links despite the bad scenario");
+    }
+}
+
+#[test]
+fn a_fast_run_refuses_a_broken_scenario() {
+    let d = TestDomain::new();
+    let out = d.dir().join("run");
+    for (file, key) in broken_scenarios(&d) {
+        let args = ["run", "--fast", "--scenario", file.to_str().unwrap(), "--out", out.to_str().unwrap()];
+        expect_refused(&d, "safenav", &args, &file, &key);
+        assert!(!out.exists(), "a run folder was written for a bad scenario");
+    }
+}
+
+/// The check above can fail: the same service with its shipped config starts, and its
+/// iceoryx2 files appear under the domain's prefix.
+#[test]
+fn a_good_config_does_create_iceoryx2_files() {
+    let d = TestDomain::new();
+    let file = write(&d, "ekf.toml", &shipped("ekf.toml"));
+    let mut c = d.spawn(&bin("safenav-ekf"), &["--config", file.to_str().unwrap()]);
+    let appeared = wait_until(WITHIN, || !ipc_files(d.name()).is_empty());
+    let running = c.is_running();
+    c.kill();
+    assert!(appeared && running, "ekf with its shipped config did not start; stderr:\n{}", c.stderr());
+}
