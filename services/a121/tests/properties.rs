@@ -285,7 +285,7 @@ proptest! {
 
 proptest! {
     // Each case pushes up to 3 × MAX_LINE bytes: a fiftieth of the knob's cases.
-    #![proptest_config(ProptestConfig { cases: (safenav_fuzzkit::cases(CI) / 50).max(1), ..ProptestConfig::default() })]
+    #![proptest_config(safenav_fuzzkit::scaled(CI, 50))]
 
     /// Lines longer than MAX_LINE, in any chunking: bounded, one error per long line, and
     /// the stream after it is read again.

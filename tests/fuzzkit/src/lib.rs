@@ -32,7 +32,20 @@ pub fn cases(ci: u32) -> u32 {
 
 /// A proptest configuration running [`cases`]`(ci)` cases.
 pub fn config(ci: u32) -> Config {
-    Config { cases: cases(ci), ..Config::default() }
+    scaled(ci, 1)
+}
+
+/// For a property whose cases are `per` times as costly as most (large inputs): a `per`-th
+/// of [`cases`]`(ci)`, at least one.
+///
+/// In long mode (`SAFENAV_FUZZ_CASES` set) it says on stderr how many cases the property
+/// runs, which `scripts/fuzz-long.sh` reports (run the tests with `--nocapture`).
+pub fn scaled(ci: u32, per: u32) -> Config {
+    let n = (cases(ci) / per.max(1)).max(1);
+    if std::env::var_os(CASES_ENV).is_some() {
+        eprintln!("{CASES_ENV}: {n} cases");
+    }
+    Config { cases: n, ..Config::default() }
 }
 
 /// One damage to a byte stream. Positions are taken modulo the stream's length when
