@@ -26,10 +26,7 @@ pub fn with_value(text: &str, key: &str, value: &str) -> String {
             let t = line.trim();
             if t.starts_with('[') {
                 current = t.trim_matches(|c| c == '[' || c == ']').to_owned();
-            } else if !done
-                && current == section
-                && t.split_once('=').is_some_and(|(k, _)| k.trim() == name)
-            {
+            } else if !done && current == section && t.split_once('=').is_some_and(|(k, _)| k.trim() == name) {
                 done = true;
                 return format!("{name} = {value}");
             }

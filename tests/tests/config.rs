@@ -37,9 +37,36 @@ fn check<T: Config + std::fmt::Debug>(text: &str) -> Result<(), TestCaseError> {
 
 /// Values of every TOML type and the numbers validation must catch.
 const ODD_VALUES: &[&str] = &[
-    "-1", "0", "0.0", "-0.0", "1e400", "-1e400", "nan", "inf", "-inf", "18446744073709551616", "-9223372036854775809",
-    "\"x\"", "\"\"", "true", "[]", "[1, 2]", "[[1.0, 2.0]]", "{}", "{ a = 1 }", "1979-05-27T07:32:00Z", "0x10", "1_000",
-    "'''multi\nline'''", "[1, \"mixed\"]", "1.5", "1000000", "-1000000", "3", "\"standard\"", "\"circle\"",
+    "-1",
+    "0",
+    "0.0",
+    "-0.0",
+    "1e400",
+    "-1e400",
+    "nan",
+    "inf",
+    "-inf",
+    "18446744073709551616",
+    "-9223372036854775809",
+    "\"x\"",
+    "\"\"",
+    "true",
+    "[]",
+    "[1, 2]",
+    "[[1.0, 2.0]]",
+    "{}",
+    "{ a = 1 }",
+    "1979-05-27T07:32:00Z",
+    "0x10",
+    "1_000",
+    "'''multi\nline'''",
+    "[1, \"mixed\"]",
+    "1.5",
+    "1000000",
+    "-1000000",
+    "3",
+    "\"standard\"",
+    "\"circle\"",
 ];
 
 /// A line-level damage to a TOML text: a value replaced, a line dropped or repeated (a
@@ -165,12 +192,18 @@ fn nmpc_error(key: &str, value: &str) -> String {
 
 #[test]
 fn negative_d_safe_names_file_and_key() {
-    assert_eq!(nmpc_error("constraints.d_safe_m", "-0.1"), format!("{FILE}: key `constraints.d_safe_m`: must be ≥ 0, got -0.1"));
+    assert_eq!(
+        nmpc_error("constraints.d_safe_m", "-0.1"),
+        format!("{FILE}: key `constraints.d_safe_m`: must be ≥ 0, got -0.1")
+    );
 }
 
 #[test]
 fn zero_v_max_names_file_and_key() {
-    assert_eq!(nmpc_error("constraints.v_max_mps", "0.0"), format!("{FILE}: key `constraints.v_max_mps`: must be > 0, got 0"));
+    assert_eq!(
+        nmpc_error("constraints.v_max_mps", "0.0"),
+        format!("{FILE}: key `constraints.v_max_mps`: must be > 0, got 0")
+    );
 }
 
 #[test]

@@ -1226,7 +1226,12 @@ mod tests {
         far.subsweeps[0].num_points = u32::MAX;
         far.subsweeps[0].step_length = u32::MAX / 24 * 24;
         assert_eq!(far.validate().unwrap_err().key, "subsweeps[0].prf");
-        let huge = Subsweep { start_point: i32::MIN, num_points: 1 << 31, step_length: 1, ..ref_config().subsweeps[0].clone() };
+        let huge = Subsweep {
+            start_point: i32::MIN,
+            num_points: 1 << 31,
+            step_length: 1,
+            ..ref_config().subsweeps[0].clone()
+        };
         let two = SensorConfig { subsweeps: vec![huge.clone(), huge], ..ref_config() };
         assert_eq!(two.sweep_data_length(), u32::MAX);
         assert_eq!(two.validate().unwrap_err().key, "sweeps_per_frame");
@@ -1252,5 +1257,4 @@ mod tests {
         let wrong = Metadata { frame_data_length: 44, ..m };
         assert!(wrong.check(&cfg).unwrap_err().contains("frame_data_length"));
     }
-
 }

@@ -31,7 +31,11 @@ fn subsweep() -> impl Strategy<Value = Subsweep> {
         (
             prop_oneof![0i32..400, any::<i32>(), Just(i32::MIN)],
             prop_oneof![1u32..200, any::<u32>(), Just(u32::MAX)],
-            prop_oneof![proptest::sample::select(vec![1u32, 2, 3, 4, 6, 8, 12, 24, 48]), any::<u32>(), Just(u32::MAX / 24 * 24)],
+            prop_oneof![
+                proptest::sample::select(vec![1u32, 2, 3, 4, 6, 8, 12, 24, 48]),
+                any::<u32>(),
+                Just(u32::MAX / 24 * 24)
+            ],
             prop_oneof![1u8..=5, any::<u8>()],
             prop_oneof![1u32..64, any::<u32>()],
             prop_oneof![0u32..24, any::<u32>()],
@@ -40,19 +44,21 @@ fn subsweep() -> impl Strategy<Value = Subsweep> {
         prf(),
         proptest::option::of(any::<bool>()),
     )
-        .prop_map(|((start_point, num_points, step_length, profile, hwaas, receiver_gain), (tx, lb, pe), prf, iq)| Subsweep {
-            start_point,
-            num_points,
-            step_length,
-            profile,
-            hwaas,
-            receiver_gain,
-            enable_tx: tx,
-            enable_loopback: lb,
-            phase_enhancement: pe,
-            prf,
-            iq_imbalance_compensation: iq,
-        })
+        .prop_map(
+            |((start_point, num_points, step_length, profile, hwaas, receiver_gain), (tx, lb, pe), prf, iq)| Subsweep {
+                start_point,
+                num_points,
+                step_length,
+                profile,
+                hwaas,
+                receiver_gain,
+                enable_tx: tx,
+                enable_loopback: lb,
+                phase_enhancement: pe,
+                prf,
+                iq_imbalance_compensation: iq,
+            },
+        )
 }
 
 fn sensor_config() -> impl Strategy<Value = SensorConfig> {
@@ -99,8 +105,12 @@ fn response() -> impl Strategy<Value = Response> {
         Just(Response::Stop),
         proptest::option::of(text()).prop_map(|message| Response::Ok { message }),
         text().prop_map(Response::Error),
-        (text(), any::<i64>(), text(), text())
-            .prop_map(|(level, timestamp, module, log)| Response::Log(LogMessage { level, timestamp, module, log })),
+        (text(), any::<i64>(), text(), text()).prop_map(|(level, timestamp, module, log)| Response::Log(LogMessage {
+            level,
+            timestamp,
+            module,
+            log
+        })),
         (text(), any::<u32>(), any::<u64>(), proptest::option::of(text())).prop_map(|(v, n, t, hw)| {
             Response::SystemInfo(SystemInfo {
                 rss_version: format!("a121-v{v}"),

@@ -13,7 +13,8 @@
 use clap::Parser;
 use ipc_types::{HealthState, LidarScan, Producer, Validate, now_ns};
 use safenav_rplidar::protocol::{
-    self as p, CapsuleStream, Descriptor, ExpressDecoder, Health, HealthStatus, Info, Node, NodeStream, cmd, encode_request,
+    self as p, CapsuleStream, Descriptor, ExpressDecoder, Health, HealthStatus, Info, Node, NodeStream, cmd,
+    encode_request,
 };
 use safenav_rplidar::scan::{Assembler, RplidarConfig, ScanMode};
 use safenav_runtime::exit;

@@ -44,10 +44,22 @@ fn capsule_stream() -> impl Strategy<Value = Vec<u8>> {
 /// A valid host → device stream: requests with and without payloads.
 fn request_stream() -> impl Strategy<Value = Vec<u8>> {
     let request = prop_oneof![
-        proptest::sample::select(vec![cmd::STOP, cmd::RESET, cmd::SCAN, cmd::FORCE_SCAN, cmd::GET_INFO, cmd::GET_HEALTH])
-            .prop_map(|c| encode_request(c, &[])),
+        proptest::sample::select(vec![
+            cmd::STOP,
+            cmd::RESET,
+            cmd::SCAN,
+            cmd::FORCE_SCAN,
+            cmd::GET_INFO,
+            cmd::GET_HEALTH
+        ])
+        .prop_map(|c| encode_request(c, &[])),
         (
-            proptest::sample::select(vec![cmd::EXPRESS_SCAN, cmd::SET_MOTOR_PWM, cmd::GET_LIDAR_CONF, cmd::GET_ACC_BOARD_FLAG]),
+            proptest::sample::select(vec![
+                cmd::EXPRESS_SCAN,
+                cmd::SET_MOTOR_PWM,
+                cmd::GET_LIDAR_CONF,
+                cmd::GET_ACC_BOARD_FLAG
+            ]),
             proptest::collection::vec(any::<u8>(), 0..300)
         )
             .prop_map(|(c, p)| encode_request(c, &p)),
