@@ -9,8 +9,9 @@ use proptest::prelude::*;
 use safenav_a121::protocol::*;
 use safenav_fuzzkit::{chunks, config, cuts, mutated};
 
-/// Cases per property in CI (debug build, a few seconds each).
-const CI: u32 = 1000;
+/// Cases per property in CI (debug build, a few seconds each: the flush after every case
+/// pushes 64 KiB).
+const CI: u32 = 400;
 
 /// Most bytes a [`MessageReader`] may hold between pushes: an incomplete line (≤ MAX_LINE)
 /// or an incomplete payload (< MAX_PAYLOAD).
@@ -294,8 +295,8 @@ proptest! {
 }
 
 proptest! {
-    // Each case pushes up to 3 × MAX_LINE bytes: a fiftieth of the knob's cases.
-    #![proptest_config(safenav_fuzzkit::scaled(CI, 50))]
+    // Each case pushes up to 3 × MAX_LINE bytes: a tenth of the knob's cases (40 in CI).
+    #![proptest_config(safenav_fuzzkit::scaled(CI, 10))]
 
     /// Lines longer than MAX_LINE, in any chunking: bounded, one error per long line, and
     /// the stream after it is read again.
