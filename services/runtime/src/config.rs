@@ -54,6 +54,8 @@ pub fn parse<T: Config>(text: &str, file: &Path) -> Result<T, ConfigError> {
     let value: T = serde_path_to_error::deserialize(de).map_err(|e| {
         let key = match e.path().to_string() {
             k if k == "." => "<top level>".to_owned(),
+            // TOML allows an empty quoted key (`'' = 1`): name it as it is written, not as ``.
+            k if k.is_empty() => "\"\"".to_owned(),
             k => k,
         };
         let inner = e.into_inner();
@@ -162,6 +164,13 @@ mod tests {
     fn missing_file_names_file() {
         let e = load::<Cfg>(Some(Path::new("/nonexistent/safenav.toml"))).unwrap_err();
         assert!(e.to_string().starts_with("/nonexistent/safenav.toml: cannot read"), "{e}");
+    }
+
+    #[test]
+    fn an_empty_key_is_named_visibly() {
+        // Found by the config fuzzing: the message said "key ``".
+        let e = p("''.x = \"\"\n").unwrap_err().to_string();
+        assert!(e.starts_with("svc.toml:1:1: key `\"\"`: unknown field ``"), "{e}");
     }
 
     #[test]
