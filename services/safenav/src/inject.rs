@@ -107,7 +107,8 @@ impl std::str::FromStr for Injection {
 ///   none, as when the base itself is gone);
 /// - `wheels_stopped_after_ms`: the robot's true speed below 1 cm/s and 0.01 rad/s (the
 ///   motor controller's own timeout stops it when the base is gone);
-/// - `resumed_after_ms`: the first non-zero motion applied after the fault was over.
+/// - `resumed_after_ms`: the first non-zero motion applied after the fault was over and
+///   the robot had been stopped.
 ///
 /// Each is `null` if it did not happen before the run ended; `already_stopped` says the
 /// robot was not moving when the fault came (a stop then proves nothing).
@@ -126,7 +127,11 @@ pub fn outcome(inj: &Injection, fault_ns: u64, end_ns: u64, rec: &Record) -> Val
         .iter()
         .find(|t| t.header.stamp_ns >= fault_ns && t.speed_mps.abs() < 0.01 && t.yaw_rate_radps.abs() < 0.01)
         .map(|t| ms(t.header.stamp_ns));
-    let resumed = rec.applied.iter().find(|a| a.header.stamp_ns >= end_ns && !zero(a)).map(|a| ms(a.header.stamp_ns));
+    // Moving again: after the fault is over and after the stop (a kill is over at once,
+    // and the base may still apply the last command for the instant until the stop).
+    let stop_ns = rec.applied.iter().filter(|a| a.header.stamp_ns >= fault_ns).find(zero).map(|a| a.header.stamp_ns);
+    let from = end_ns.max(stop_ns.unwrap_or(end_ns));
+    let resumed = rec.applied.iter().find(|a| a.header.stamp_ns > from && !zero(a)).map(|a| ms(a.header.stamp_ns));
     let moving_before = rec
         .applied
         .iter()
@@ -205,6 +210,9 @@ mod tests {
         assert_eq!(v["wheels_stopped_after_ms"], 130.0);
         assert_eq!(v["resumed_after_ms"], 400.0);
         assert_eq!(v["already_stopped"], false);
+        // A kill is over at once: moving again counts from the stop, not from the kill.
+        let kill: Injection = "kill:ekf@2".parse().unwrap();
+        assert_eq!(outcome(&kill, 200 * ms, 200 * ms, &rec)["resumed_after_ms"], 400.0);
         // Nothing after the end of the record: nulls, not zeros.
         let late = outcome(&inj, 2_000 * ms, 2_100 * ms, &rec);
         assert!(late["detected_after_ms"].is_null() && late["resumed_after_ms"].is_null());

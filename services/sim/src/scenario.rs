@@ -1,9 +1,10 @@
 //! Scenario files (`config/scenarios/*.toml`): the world, the robot, its goal, the sensors'
 //! mounting, blind sector and noise, and the run's duration. Every key except an
 //! obstacle's shape and size and a person's `path` has a default: below, every key with its
-//! default value unless its comment says otherwise. Unknown keys are errors, and every
-//! error names the file, line and key. World frame per REP 103 (x forward at the start, y left), metres,
-//! seconds, degrees.
+//! default value unless its comment says otherwise; but `goal.waypoints` needs at least one
+//! point (the goal), so an empty scenario is an error. Unknown keys are errors, and every
+//! error names the file, line and key. World frame per REP 103 (x forward at the start, y
+//! left), metres, seconds, degrees.
 //!
 //! ```toml
 //! name = "experiment"            # default "unnamed"; the report's and run folder's name
@@ -18,7 +19,7 @@
 //! actuator_lag_s = 0.05          # first-order wheel-speed lag
 //! slip_sigma = 0.01              # relative wheel-slip noise
 //! [goal]
-//! waypoints = [[4.0, 0.0]]       # default none (stay); the reference path runs
+//! waypoints = [[4.0, 0.0]]       # required, ≥ 1 point; the reference path runs
 //!                                # start → waypoints, the last one is the goal
 //! reference_speed_mps = 0.15
 //! tolerance_m = 0.1              # reached: this close, and slower than 0.02 m/s
@@ -331,6 +332,11 @@ impl Config for Scenario {
                 format!("at most {} obstacles and people in all", ipc_types::MAX_TRUTH_OBSTACLES),
             ));
         }
+        // An empty scenario (an empty file, or one without a goal) would run the whole stack
+        // for duration_s with the goal at the start: a run that proves nothing.
+        if self.goal.waypoints.is_empty() {
+            return Err(Invalid::new("goal.waypoints", "needs at least one point: the last one is the goal"));
+        }
         Ok(())
     }
 }
@@ -480,7 +486,7 @@ mod tests {
     #[test]
     fn a_scenario_builds_its_world() {
         let s = parse(
-            "name = \"t\"\n[robot]\nstart = [0.0, 0.0, 90.0]\n[[obstacles]]\nshape = \"circle\"\ncenter = [1.0, 0.0]\nradius_m = 0.1\n\
+            "name = \"t\"\n[goal]\nwaypoints = [[2.5, 0.0]]\n[robot]\nstart = [0.0, 0.0, 90.0]\n[[obstacles]]\nshape = \"circle\"\ncenter = [1.0, 0.0]\nradius_m = 0.1\n\
              [[obstacles]]\nshape = \"box\"\ncenter = [2.0, 0.0]\nsize = [0.5, 0.5]\n[[people]]\npath = [[1.0, 1.0], [1.0, -1.0]]\nappear_s = 5.0\n",
         )
         .unwrap();
@@ -505,6 +511,10 @@ mod tests {
         assert!(e.contains("people[0].path"), "{e}");
         let e = parse("duration_s = -1.0\n").unwrap_err();
         assert!(e.contains("duration_s"), "{e}");
+        for empty in ["", "name = \"nothing\"\n", "[goal]\nwaypoints = []\n"] {
+            let e = parse(empty).unwrap_err();
+            assert_eq!(e, "s.toml: key `goal.waypoints`: needs at least one point: the last one is the goal");
+        }
     }
 }
 
@@ -513,13 +523,15 @@ mod sensors {
     use super::*;
     use std::path::Path;
 
+    /// `t` with a goal (a scenario needs one) after it, so that line numbers stay.
     fn parse(t: &str) -> Result<Scenario, String> {
-        safenav_runtime::config::parse::<Scenario>(t, Path::new("s.toml")).map_err(|e| e.to_string())
+        let text = format!("{t}\n[goal]\nwaypoints = [[1.0, 0.0]]\n");
+        safenav_runtime::config::parse::<Scenario>(&text, Path::new("s.toml")).map_err(|e| e.to_string())
     }
 
     #[test]
     fn without_a_sensors_section_everything_is_as_before() {
-        let s = parse("name = \"t\"\n").unwrap();
+        let s = parse("").unwrap();
         let (l, d) = (s.lidar_model(), LidarModel::default());
         assert_eq!(
             (l.mount, l.sigma_m, l.range_min_m, l.range_max_m),
