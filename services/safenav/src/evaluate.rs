@@ -67,6 +67,29 @@ pub fn path_error(reference: &[[f64; 2]], driven: &[[f64; 2]], n: usize) -> Vec<
     stations(reference, n).into_iter().map(|(p, _)| distance_to_path(p, driven)).collect()
 }
 
+/// The station (arclength along `path`) of the point of `path` nearest to `p`, looking only
+/// at stations in `[lo, hi]`, and the distance to it. A window keeps the projection on the
+/// right lap of a path that passes a place more than once.
+pub fn project(path: &[[f64; 2]], p: [f64; 2], lo: f64, hi: f64) -> Option<(f64, f64)> {
+    let mut best: Option<(f64, f64)> = None;
+    let mut s0 = 0.0;
+    for w in path.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+        if len > 0.0 && s0 + len >= lo && s0 <= hi {
+            let t = (((p[0] - a[0]) * (b[0] - a[0]) + (p[1] - a[1]) * (b[1] - a[1])) / (len * len)).clamp(0.0, 1.0);
+            let t = t.clamp(((lo - s0) / len).clamp(0.0, 1.0), ((hi - s0) / len).clamp(0.0, 1.0));
+            let q = [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])];
+            let d = (p[0] - q[0]).hypot(p[1] - q[1]);
+            if best.is_none_or(|(_, bd)| d < bd) {
+                best = Some((s0 + t * len, d));
+            }
+        }
+        s0 += len;
+    }
+    best
+}
+
 /// `n` points evenly spaced along a polyline, with the unit normal (left) at each.
 fn stations(path: &[[f64; 2]], n: usize) -> Vec<([f64; 2], [f64; 2])> {
     let lens: Vec<f64> = path.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).collect();
@@ -92,34 +115,40 @@ fn stations(path: &[[f64; 2]], n: usize) -> Vec<([f64; 2], [f64; 2])> {
 }
 
 /// The least path error any path keeping `d_safe` from these circles (centre, radius)
-/// must have: at each station, the lateral offset out of the inflated circles on one side,
-/// the better of the two sides. Returned per station (as `path_error`).
+/// must have, per station (as `path_error`): at each station the lateral offsets inside an
+/// inflated circle (radius + d_safe) are blocked, and the floor is the least |offset| left
+/// free, on the better side at that station. A pointwise bound, so a true lower bound for
+/// every path: it ignores that a path must be continuous, and it leaves open offsets
+/// between obstacles (a corridor's walls block nothing in the middle). Obstacles that do
+/// not cover the reference at a station cost nothing there.
 pub fn path_error_floor(reference: &[[f64; 2]], circles: &[([f64; 2], f64)], d_safe: f64, n: usize) -> Vec<f64> {
-    let st = stations(reference, n);
-    let side = |sign: f64| -> Vec<f64> {
-        st.iter()
-            .map(|(p, normal)| {
-                let mut need: f64 = 0.0;
-                for &(c, r) in circles {
-                    let big = r + d_safe;
-                    let d = [c[0] - p[0], c[1] - p[1]];
-                    // Along-track and lateral position of the obstacle relative to the station.
-                    let lat = d[0] * normal[0] + d[1] * normal[1];
-                    let along = (d[0] * d[0] + d[1] * d[1] - lat * lat).max(0.0).sqrt();
-                    if along < big {
-                        let half = (big * big - along * along).sqrt();
-                        // Pass on the `sign` side: the offset must clear lat ± half.
-                        let offset = if sign > 0.0 { lat + half } else { -(lat - half) };
-                        need = need.max(offset.max(0.0));
-                    }
+    stations(reference, n)
+        .iter()
+        .map(|(p, normal)| {
+            let mut blocked: Vec<(f64, f64)> = Vec::new();
+            for &(c, r) in circles {
+                let big = r + d_safe;
+                let d = [c[0] - p[0], c[1] - p[1]];
+                // Along-track and lateral position of the obstacle relative to the station.
+                let lat = d[0] * normal[0] + d[1] * normal[1];
+                let along = (d[0] * d[0] + d[1] * d[1] - lat * lat).max(0.0).sqrt();
+                if along < big {
+                    let half = (big * big - along * along).sqrt();
+                    blocked.push((lat - half, lat + half));
                 }
-                need
-            })
-            .collect()
-    };
-    let (left, right) = (side(1.0), side(-1.0));
-    let rms = |v: &Vec<f64>| v.iter().map(|x| x * x).sum::<f64>();
-    if rms(&left) <= rms(&right) { left } else { right }
+            }
+            blocked.sort_by(|a, b| a.0.total_cmp(&b.0));
+            // Merge overlapping intervals; the one holding offset 0 (if any) sets the floor.
+            let mut merged: Vec<(f64, f64)> = Vec::new();
+            for (lo, hi) in blocked {
+                match merged.last_mut() {
+                    Some(last) if lo <= last.1 => last.1 = last.1.max(hi),
+                    _ => merged.push((lo, hi)),
+                }
+            }
+            merged.iter().find(|(lo, hi)| *lo < 0.0 && *hi > 0.0).map_or(0.0, |(lo, hi)| (-lo).min(*hi))
+        })
+        .collect()
 }
 
 /// Normalised estimation error squared, `eᵀ P⁻¹ e`, of an error and its covariance
@@ -177,6 +206,21 @@ mod tests {
     }
 
     #[test]
+    fn the_floor_of_a_corridor_and_of_people_beside_the_path() {
+        let reference = [[0.0, 0.0], [4.0, 0.0]];
+        // Walls 0.85 m either side: the middle stays free.
+        let walls: Vec<([f64; 2], f64)> =
+            (0..=40).flat_map(|k| [([k as f64 * 0.1, 0.85], 0.1), ([k as f64 * 0.1, -0.85], 0.1)]).collect();
+        assert!(path_error_floor(&reference, &walls, 0.5, 401).iter().all(|&f| f == 0.0));
+        // People 1.5 m beside the line block nothing on it.
+        let beside = [([2.0, 1.5], 0.2), ([3.0, -2.0], 0.2)];
+        assert!(path_error_floor(&reference, &beside, 0.5, 401).iter().all(|&f| f == 0.0));
+        // One post on the line: 0.6 m at its station, either side.
+        let post = path_error_floor(&reference, &[([2.0, 0.0], 0.1)], 0.5, 401);
+        assert!((post[200] - 0.6).abs() < 1e-9, "{}", post[200]);
+    }
+
+    #[test]
     fn path_error_of_a_detour() {
         let reference = [[0.0, 0.0], [4.0, 0.0]];
         let driven: Vec<[f64; 2]> = (0..=400).map(|k| [k as f64 / 100.0, 0.2]).collect();
@@ -204,6 +248,17 @@ mod tests {
         assert!((chi2_quantile(100.0, 0.975) - 129.56).abs() < 0.01);
         let [lo, hi] = mean_nees_band(5.0, 20);
         assert!(lo < 5.0 && hi > 5.0 && hi - lo < 3.0);
+    }
+
+    #[test]
+    fn projection_stays_in_its_window() {
+        // Out along x and back: the point (1, 0.1) is at station 1 on the way out, 7 back.
+        let path = [[0.0, 0.0], [4.0, 0.0], [4.0, 0.2], [0.0, 0.2]];
+        let (s, d) = project(&path, [1.0, 0.1], 0.0, 2.0).unwrap();
+        assert!((s - 1.0).abs() < 1e-9 && (d - 0.1).abs() < 1e-9);
+        let (s, _) = project(&path, [1.0, 0.1], 5.0, 8.4).unwrap();
+        assert!((s - 7.2).abs() < 1e-9, "{s}");
+        assert!(project(&path, [1.0, 0.1], 20.0, 30.0).is_none());
     }
 
     #[test]

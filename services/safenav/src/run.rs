@@ -548,15 +548,58 @@ pub(crate) fn build_report(
     let d_safe = 0.5;
     let mut circles: Vec<([f64; 2], f64)> = Vec::new();
     for o in &sc.obstacles {
-        let r = match o.shape {
-            safenav_sim::scenario::ShapeKind::Circle => o.radius_m,
-            safenav_sim::scenario::ShapeKind::Box => o.size[0].hypot(o.size[1]) / 2.0,
-        };
-        circles.push((o.center, r));
+        match o.shape {
+            safenav_sim::scenario::ShapeKind::Circle => circles.push((o.center, o.radius_m)),
+            // A box as the stadium inside it: circles of its half-depth along its long axis,
+            // 2 cm apart. Inside the box, so the floor stays a lower bound (its circumscribed
+            // circle made a 2.5 m wall a 1.25 m disc and the floor larger than any path).
+            safenav_sim::scenario::ShapeKind::Box => {
+                let (long, short, along) = if o.size[0] >= o.size[1] {
+                    (o.size[0], o.size[1], o.yaw_deg.to_radians())
+                } else {
+                    (o.size[1], o.size[0], o.yaw_deg.to_radians() + std::f64::consts::FRAC_PI_2)
+                };
+                let (h, reach) = (short / 2.0, (long - short) / 2.0);
+                let n = (2.0 * reach / 0.02).ceil().max(1.0) as usize;
+                for k in 0..=n {
+                    let u = -reach + 2.0 * reach * k as f64 / n as f64;
+                    circles.push(([o.center[0] + u * along.cos(), o.center[1] + u * along.sin()], h));
+                }
+            }
+        }
     }
-    // People where they stand when passed: the end of their walk.
-    for p in &sc.people {
-        circles.push((*p.path.last().expect("validated non-empty"), p.radius_m));
+    // People where they stand when passed: where each was when the robot drew level with
+    // them along the reference (a person who crossed and walked on, or left before, does
+    // not block the path; one passed twice counts twice).
+    let ids: Vec<u32> = (0..sc.people.len()).map(|j| (sc.obstacles.len() + 1 + j) as u32).collect();
+    let mut ahead: Vec<Option<bool>> = vec![None; ids.len()];
+    let total: f64 = reference.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).sum();
+    let mut station = 0.0;
+    for t in &rec.truth {
+        let robot = [t.pose.x, t.pose.y];
+        if let Some((s, _)) = evaluate::project(&reference, robot, station - 0.3, station + 0.6) {
+            station = s;
+        }
+        for (j, id) in ids.iter().enumerate() {
+            let o = t.obstacles.iter().take(t.obstacle_count as usize).find(|o| o.id == *id && o.active != 0);
+            let Some(o) = o else {
+                ahead[j] = None;
+                continue;
+            };
+            let Some((s, _)) = evaluate::project(&reference, o.position, station - 2.0, station + 2.0) else {
+                continue;
+            };
+            // Beyond either end of the reference a person is never drawn level with.
+            if s <= 1e-6 || s >= total - 1e-6 {
+                ahead[j] = None;
+                continue;
+            }
+            let now_ahead = s > station;
+            if ahead[j] == Some(true) && !now_ahead {
+                circles.push((o.position, sc.people[j].radius_m));
+            }
+            ahead[j] = Some(now_ahead);
+        }
     }
     let n = 2001;
     let path = evaluate::error_stats(&evaluate::path_error(&reference, &driven, n));
