@@ -151,6 +151,11 @@ fn channel_spec<M: Message + ToJson>() -> (&'static str, &'static str, Value) {
 impl Recorder {
     /// Creates (truncates) `path` and writes the header, schemas and channels.
     pub fn create(path: &Path) -> Result<Self, RecordingError> {
+        Self::create_with_clock(path, "CLOCK_MONOTONIC ns (log_time: received, publish_time: header.stamp_ns)")
+    }
+
+    /// As [`Recorder::create`], saying in the metadata which clock the times are on.
+    pub fn create_with_clock(path: &Path, clock: &str) -> Result<Self, RecordingError> {
         let io = |source| RecordingError::Io { path: path.to_path_buf(), source };
         let mc = |source| RecordingError::Mcap { path: path.to_path_buf(), source };
         let file = File::create(path).map_err(io)?;
@@ -169,7 +174,7 @@ impl Recorder {
         let unix_ns = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos());
         let offset = unix_ns as i128 - now_ns() as i128;
         let metadata = BTreeMap::from([
-            ("clock".to_string(), "CLOCK_MONOTONIC ns (log_time: received, publish_time: header.stamp_ns)".into()),
+            ("clock".to_string(), clock.to_string()),
             ("monotonic_to_unix_offset_ns".to_string(), offset.to_string()),
         ]);
         writer.write_metadata(&mcap::records::Metadata { name: "safenav".into(), metadata }).map_err(mc)?;
@@ -265,7 +270,11 @@ impl Tape {
 /// keep the order in which fast mode handles them within a step: command, applied motion,
 /// LiDAR, IMU, radar, estimate, safety, health, truth.
 pub fn write_record(rec: &Record, path: &Path) -> Result<u64, String> {
-    let mut tape = Tape::create(path);
+    let clock = "simulated ns since the run's start + 1 s (log_time = publish_time = header.stamp_ns)";
+    let mut tape = match Recorder::create_with_clock(path, clock) {
+        Ok(r) => Tape { recorder: Some(r), error: None },
+        Err(e) => return Err(e.to_string()),
+    };
     let mut events: Vec<(u64, u8, usize)> = Vec::new();
     let mut add = |kind: u8, stamps: &mut dyn Iterator<Item = u64>| {
         events.extend(stamps.enumerate().map(|(i, s)| (s, kind, i)));
