@@ -61,3 +61,44 @@ fn a_run_survives_injected_faults_and_replays() {
     let replayed = again["estimation"]["position_error_m"]["mean"].as_f64().unwrap();
     assert!(replayed < 0.10, "replayed position error {replayed} m");
 }
+
+/// Fast mode and the multi-process stack agree on the straight run (no obstacles, so no
+/// halts to make the closed loop chaotic): goal time within 2 s, path RMSE within 2 cm,
+/// both estimates within 5 cm of the truth.
+///
+/// Ignored in the suite: it needs an unloaded machine. Beside the other tests on 2 cores the
+/// debug stack missed 168 deadlines, the watchdog stopped it 64 times and the goal was not
+/// reached in the scenario's 60 s (safely: 0 collisions). Run it alone with `--ignored`.
+#[test]
+#[ignore = "needs an unloaded machine (a debug stack beside the other tests misses its deadlines)"]
+fn fast_mode_and_the_multi_process_stack_agree() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |fast: bool| {
+        let out = dir.path().join(if fast { "fast" } else { "live" });
+        let mut cmd = Command::new(bin("safenav"));
+        cmd.current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+            .args(["run", "--scenario", "straight", "--headless", "--json", "--out"])
+            .arg(&out)
+            .stdout(std::process::Stdio::null());
+        if fast {
+            cmd.arg("--fast");
+        }
+        let status = cmd.status().unwrap();
+        let report = json(&out.join("report.json"));
+        assert!(status.success(), "fast {fast}: {status}; {report}");
+        report
+    };
+    let (fast, live) = (run(true), run(false));
+    let f = |r: &serde_json::Value, k: &[&str]| {
+        k.iter().fold(r, |v, k| &v[*k]).as_f64().unwrap_or_else(|| panic!("{k:?} in {r}"))
+    };
+    let (tf, tl) = (f(&fast, &["time_to_goal_s"]), f(&live, &["time_to_goal_s"]));
+    assert!((tf - tl).abs() < 2.0, "time to goal: fast {tf:.2} s, live {tl:.2} s");
+    let (rf, rl) = (f(&fast, &["path_error_m", "rmse"]), f(&live, &["path_error_m", "rmse"]));
+    assert!((rf - rl).abs() < 0.02, "path RMSE: fast {rf:.3} m, live {rl:.3} m");
+    for r in [&fast, &live] {
+        let pos = f(r, &["estimation", "position_error_m", "mean"]);
+        assert!(pos < 0.05, "position error {pos:.3} m");
+        assert_eq!(r["collisions"], 0);
+    }
+}
