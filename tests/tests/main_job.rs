@@ -66,11 +66,13 @@ fn a_run_survives_injected_faults_and_replays() {
 /// halts to make the closed loop chaotic): goal time within 2 s, path RMSE within 2 cm,
 /// both estimates within 5 cm of the truth.
 ///
-/// Ignored in the suite: it needs an unloaded machine. Beside the other tests on 2 cores the
-/// debug stack missed 168 deadlines, the watchdog stopped it 64 times and the goal was not
-/// reached in the scenario's 60 s (safely: 0 collisions). Run it alone with `--ignored`.
+/// Ignored in the suite: it needs release binaries on an unloaded machine
+/// (`cargo build --release --workspace --bins && cargo test --release -p safenav-tests
+/// --test main_job -- --ignored`). A debug stack keeps no time: alone it reached the goal
+/// at 51 s (fast 33.6 s), beside the other tests on 2 cores it missed 168 deadlines and was
+/// stopped 64 times (safely: 0 collisions).
 #[test]
-#[ignore = "needs an unloaded machine (a debug stack beside the other tests misses its deadlines)"]
+#[ignore = "needs release binaries on an unloaded machine (a debug stack misses its deadlines)"]
 fn fast_mode_and_the_multi_process_stack_agree() {
     let dir = tempfile::tempdir().unwrap();
     let run = |fast: bool| {
@@ -93,6 +95,14 @@ fn fast_mode_and_the_multi_process_stack_agree() {
         k.iter().fold(r, |v, k| &v[*k]).as_f64().unwrap_or_else(|| panic!("{k:?} in {r}"))
     };
     let (tf, tl) = (f(&fast, &["time_to_goal_s"]), f(&live, &["time_to_goal_s"]));
+    let pos = |r: &serde_json::Value| f(r, &["estimation", "position_error_m", "mean"]);
+    println!(
+        "fast / live: goal {tf:.2} / {tl:.2} s, path RMSE {:.4} / {:.4} m, position error {:.4} / {:.4} m",
+        f(&fast, &["path_error_m", "rmse"]),
+        f(&live, &["path_error_m", "rmse"]),
+        pos(&fast),
+        pos(&live)
+    );
     assert!((tf - tl).abs() < 2.0, "time to goal: fast {tf:.2} s, live {tl:.2} s");
     let (rf, rl) = (f(&fast, &["path_error_m", "rmse"]), f(&live, &["path_error_m", "rmse"]));
     assert!((rf - rl).abs() < 0.02, "path RMSE: fast {rf:.3} m, live {rl:.3} m");
