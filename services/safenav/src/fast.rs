@@ -221,7 +221,10 @@ pub fn simulate(
         snap.accel_mps2 = robot.accel_mps2;
         snap.omega_radps = robot.omega_radps;
         snap.placed = world.placed(t);
-        if ms.is_multiple_of(20) {
+        // Truth at 50 Hz, and at the moment the goal is reached, so that the record shows it.
+        let at_goal =
+            (robot.pose.x - goal[0]).hypot(robot.pose.y - goal[1]) < sc.goal.tolerance_m && robot.v_mps.abs() < 0.02;
+        if ms.is_multiple_of(20) || at_goal {
             let mut g = GroundTruth { header: s_truth.header(now, now), ..GroundTruth::default() };
             safenav_sim::truth::fill(&mut g, t, &robot, &snap.placed);
             rec.truth.push(g);
@@ -286,16 +289,8 @@ pub fn simulate(
             latest_estimate = Some(m);
         }
 
-        let at_goal =
-            (robot.pose.x - goal[0]).hypot(robot.pose.y - goal[1]) < sc.goal.tolerance_m && robot.v_mps.abs() < 0.02;
         if at_goal {
             reached = Some(t);
-            // The truth of the moment the goal was reached, so that the record shows it.
-            if !ms.is_multiple_of(20) {
-                let mut g = GroundTruth { header: s_truth.header(now, now), ..GroundTruth::default() };
-                safenav_sim::truth::fill(&mut g, t, &robot, &snap.placed);
-                rec.truth.push(g);
-            }
         }
         if at_goal || t >= limit_s {
             break;

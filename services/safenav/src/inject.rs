@@ -120,8 +120,8 @@ pub fn outcome(inj: &Injection, fault_ns: u64, end_ns: u64, rec: &Record) -> Val
         .find(|s| s.header.stamp_ns >= fault_ns && s.mode != SafetyMode::Run.code())
         .map(|s| ms(s.header.stamp_ns));
     let zero = |a: &&ipc_types::AppliedMotion| a.v_mps == 0.0 && a.omega_radps == 0.0;
-    let stopped =
-        rec.applied.iter().filter(|a| a.header.stamp_ns >= fault_ns).find(zero).map(|a| ms(a.header.stamp_ns));
+    let stop_ns = rec.applied.iter().filter(|a| a.header.stamp_ns >= fault_ns).find(zero).map(|a| a.header.stamp_ns);
+    let stopped = stop_ns.map(ms);
     let wheels = rec
         .truth
         .iter()
@@ -129,7 +129,6 @@ pub fn outcome(inj: &Injection, fault_ns: u64, end_ns: u64, rec: &Record) -> Val
         .map(|t| ms(t.header.stamp_ns));
     // Moving again: after the fault is over and after the stop (a kill is over at once,
     // and the base may still apply the last command for the instant until the stop).
-    let stop_ns = rec.applied.iter().filter(|a| a.header.stamp_ns >= fault_ns).find(zero).map(|a| a.header.stamp_ns);
     let from = end_ns.max(stop_ns.unwrap_or(end_ns));
     let resumed = rec.applied.iter().find(|a| a.header.stamp_ns > from && !zero(a)).map(|a| ms(a.header.stamp_ns));
     let moving_before = rec

@@ -70,8 +70,7 @@ impl Record {
         let mut t = if f < 0.5 { *a } else { *b };
         t.pose.x = mix(a.pose.x, b.pose.x);
         t.pose.y = mix(a.pose.y, b.pose.y);
-        let dyaw =
-            (b.pose.yaw - a.pose.yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+        let dyaw = safenav_ekf::filter::wrap(b.pose.yaw - a.pose.yaw);
         t.pose.yaw = a.pose.yaw + f * dyaw;
         t.speed_mps = mix(a.speed_mps, b.speed_mps);
         t.yaw_rate_radps = mix(a.yaw_rate_radps, b.yaw_rate_radps);

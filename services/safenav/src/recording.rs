@@ -224,7 +224,16 @@ pub struct Tape {
 
 impl Tape {
     pub fn create(path: &Path) -> Self {
-        match Recorder::create(path) {
+        Self::with_recorder(Recorder::create(path))
+    }
+
+    /// As [`Tape::create`], saying in the metadata which clock the times are on.
+    pub fn create_with_clock(path: &Path, clock: &str) -> Self {
+        Self::with_recorder(Recorder::create_with_clock(path, clock))
+    }
+
+    fn with_recorder(recorder: Result<Recorder, RecordingError>) -> Self {
+        match recorder {
             Ok(r) => Self { recorder: Some(r), error: None },
             Err(e) => {
                 tracing::warn!("not recording: {e}");
@@ -235,13 +244,7 @@ impl Tape {
 
     /// Records `msg` as received now.
     pub fn record<M: Message + ToJson>(&mut self, msg: &M) {
-        if let Some(r) = self.recorder.as_mut()
-            && let Err(e) = r.record(msg, now_ns())
-        {
-            tracing::warn!("recording stopped: {e}");
-            self.error = Some(e.to_string());
-            self.recorder = None;
-        }
+        self.record_at(msg, now_ns());
     }
 
     /// Records `msg` as received at `log_time_ns` (simulated time in a fast run).
@@ -271,10 +274,7 @@ impl Tape {
 /// LiDAR, IMU, radar, estimate, safety, health, truth.
 pub fn write_record(rec: &Record, path: &Path) -> Result<u64, String> {
     let clock = "simulated ns since the run's start + 1 s (log_time = publish_time = header.stamp_ns)";
-    let mut tape = match Recorder::create_with_clock(path, clock) {
-        Ok(r) => Tape { recorder: Some(r), error: None },
-        Err(e) => return Err(e.to_string()),
-    };
+    let mut tape = Tape::create_with_clock(path, clock);
     let mut events: Vec<(u64, u8, usize)> = Vec::new();
     let mut add = |kind: u8, stamps: &mut dyn Iterator<Item = u64>| {
         events.extend(stamps.enumerate().map(|(i, s)| (s, kind, i)));

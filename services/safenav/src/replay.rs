@@ -119,10 +119,9 @@ pub fn replay_recorded(sc: &Scenario, rec: &Recorded) -> Result<Replayed, String
 
 /// How the replayed estimates and commands differ from their recorded twins.
 fn agreement(rec: &Recorded, out: &Record) -> Value {
-    let stats = |v: Vec<f64>| {
-        let n = v.len();
-        let mean = if n > 0 { v.iter().sum::<f64>() / n as f64 } else { 0.0 };
-        json!({"mean": mean, "max": v.iter().copied().fold(0.0, f64::max), "count": n})
+    let stats = |v: Vec<f64>| match crate::evaluate::error_stats(&v) {
+        Some(e) => json!({"mean": e.mean, "max": e.max, "count": e.count}),
+        None => json!({"mean": 0.0, "max": 0.0, "count": 0}),
     };
     let pose: Vec<f64> = rec
         .state
