@@ -65,7 +65,7 @@ pub struct Estimator {
     epoch_ns: u64,
     /// Times the robot filter was reset for losing positive definiteness.
     pub resets: u64,
-    /// The paper's IMU-only integration, run beside the filter.
+    /// The paper's IMU-only integration, run when `robot_state = "imu_only"`.
     pub baseline: ImuDeadReckoning,
 }
 
@@ -149,7 +149,11 @@ impl Estimator {
 
     pub fn on_imu(&mut self, s: &ImuSample) {
         let t = s.header.source_stamp_ns;
-        self.baseline.push(s, self.cfg.start[2].to_radians());
+        // The paper's baseline only when it is what goes out: the report integrates its
+        // own from the recorded samples.
+        if self.cfg.robot_state == RobotStateSource::ImuOnly {
+            self.baseline.push(s, self.cfg.start[2].to_radians());
+        }
         if let Some(prev) = &self.inputs.last_imu {
             let dt = t.saturating_sub(prev.header.source_stamp_ns) as f64 / 1e9;
             self.filter.predict(dt);
