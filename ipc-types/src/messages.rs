@@ -229,11 +229,13 @@ impl RadarDetections {
 // ---------------------------------------------------------------------------------------
 
 /// Capacity of `StateEstimate::tracks`.
-pub const MAX_TRACKS: usize = 16;
+pub const MAX_TRACKS: usize = 32;
 
 code_enum! {
-    /// The sensor that last updated a track.
-    SensorKind { Lidar = 1, Radar = 2 }
+    /// The sensor that last updated a track. `Structure`: not an object but a point of
+    /// structure (a wall) the LiDAR saw, remembered while it is in the blanked sector;
+    /// static, its radius half the points' spacing.
+    SensorKind { Lidar = 1, Radar = 2, Structure = 3 }
 }
 
 /// One tracked obstacle, `world` frame, constant-velocity model.
@@ -270,7 +272,7 @@ pub mod stale {
 /// The EKF's robot state and obstacle tracks.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("safenav.StateEstimate.v1")]
+#[type_name("safenav.StateEstimate.v2")]
 pub struct StateEstimate {
     pub header: Header,
     /// `world ← base`.

@@ -9,7 +9,8 @@ use crate::filter::{A, BAX, BAY, BG, PX, PY, RobotFilter, TH, V, W, wrap, yaw_of
 use crate::resume::Snapshot;
 use crate::tracker::{Coverage, Tracker, detect_moving};
 use ipc_types::{
-    AppliedMotion, ImuSample, LidarScan, MAX_TRACKS, ObstacleTrack, Pose2D, RadarDetections, StateEstimate, stale,
+    AppliedMotion, ImuSample, LidarScan, MAX_TRACKS, ObstacleTrack, Pose2D, RadarDetections, SensorKind, StateEstimate,
+    stale,
 };
 use std::collections::VecDeque;
 
@@ -67,6 +68,8 @@ pub struct Estimator {
     pub resets: u64,
     /// The paper's IMU-only integration, run when `robot_state = "imu_only"`.
     pub baseline: ImuDeadReckoning,
+    /// Reused buffer for a scan's structure points.
+    structure_scratch: Vec<[f64; 2]>,
 }
 
 impl Estimator {
@@ -92,6 +95,7 @@ impl Estimator {
             epoch_ns,
             resets: 0,
             baseline: ImuDeadReckoning::new([x, y]),
+            structure_scratch: Vec::new(),
             cfg,
         }
     }
@@ -229,8 +233,13 @@ impl Estimator {
         let mid = t + (scan.scan_duration_s.max(0.0) * 0.5e9) as u64;
         self.tracker.predict(self.secs(mid));
         let pose = self.pose_at(mid);
-        let detections = detect_moving(scan, |dt| self.pose_at(t + (dt * 1e9) as u64), &self.tracker.cfg);
+        let mut structure = std::mem::take(&mut self.structure_scratch);
+        structure.clear();
+        let detections =
+            detect_moving(scan, |dt| self.pose_at(t + (dt * 1e9) as u64), &self.tracker.cfg, &mut structure);
         self.tracker.update_lidar(&detections, &pose);
+        self.tracker.update_structure(&structure);
+        self.structure_scratch = structure;
         self.inputs.lidar_coverage = Coverage {
             blind_start: scan.blind_start_rad as f64,
             blind_width: scan.blind_width_rad as f64,
@@ -335,6 +344,22 @@ impl Estimator {
         tracks.sort_by(|a, b| a.range_m.total_cmp(&b.range_m));
         tracks.truncate(MAX_TRACKS);
         m.min_range_m = tracks.first().map_or(f64::INFINITY, |t| t.range_m);
+        // Then the nearest points of structure (walls), in the room that is left: the
+        // controller keeps d_safe from them as from any obstacle.
+        let radius = 0.5 * self.tracker.cfg.structure_spacing_m;
+        let first_structure = tracks.len();
+        tracks.extend(self.tracker.structure.iter().map(|s| ObstacleTrack {
+            id: 0,
+            last_sensor: SensorKind::Structure.code(),
+            position: s.p,
+            radius_m: radius,
+            age_s: 0.0,
+            since_update_s: (t_now - s.seen_s).max(0.0),
+            range_m: (s.p[0] - robot.x).hypot(s.p[1] - robot.y) - radius,
+            ..ObstacleTrack::default()
+        }));
+        tracks[first_structure..].sort_by(|a, b| a.range_m.total_cmp(&b.range_m));
+        tracks.truncate(MAX_TRACKS);
         m.track_count = tracks.len() as u32;
         m.tracks[..tracks.len()].copy_from_slice(&tracks);
         // The oldest sensor sample this estimate rests on.

@@ -30,6 +30,19 @@ pub struct TrackerConfig {
     pub tentative_s: f64,
     pub coast_s: f64,
     pub blind_coast_s: f64,
+    /// A track the LiDAR has not placed for 0.5 s (hidden in its blanked sector, where the
+    /// radar gives only ranges) has its velocity decay with this time constant (s): with
+    /// ranges alone a constant-velocity track slides along the range circle, and a person
+    /// out of sight is more likely to stop than to keep walking.
+    pub hidden_velocity_tau_s: f64,
+    /// Structure (a cluster wider than `max_obstacle_width_m`, or a straight one cut by the
+    /// blanked sector: a wall) is kept as points this far apart (m) ...
+    pub structure_spacing_m: f64,
+    /// ... within this distance of the robot (m) ...
+    pub structure_range_m: f64,
+    /// ... for this long after it was last seen while in the blanked sector (s), and for
+    /// `coast_s` while in view (a wall that is not seen where it could be has gone).
+    pub structure_memory_s: f64,
 }
 
 impl Default for TrackerConfig {
@@ -46,15 +59,62 @@ impl Default for TrackerConfig {
             tentative_s: 0.6,
             coast_s: 1.5,
             blind_coast_s: 8.0,
+            hidden_velocity_tau_s: 1.0,
+            structure_spacing_m: 0.15,
+            structure_range_m: 3.0,
+            structure_memory_s: 20.0,
         }
     }
 }
 
+/// A partly hidden cluster up to this wide is taken for a post or a leg, half seen.
+const PARTIAL_POST_WIDTH_M: f64 = 0.3;
+
 /// A circle fitted to one cluster, in the world frame.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Detection {
     pub center: [f64; 2],
     pub radius: f64,
+    /// Set when the cluster borders returns the LiDAR did not see (its blanked sector): part
+    /// of the object is hidden, so the circle is biased towards the visible part and its
+    /// width is too small (a post straight ahead, on the sector's edge, jumped 6 cm
+    /// sideways between scans). Only the nearest return's range is trusted then.
+    pub partial: Option<PartialView>,
+}
+
+/// The returns of a partly hidden cluster, for a fit with the track's own radius.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PartialView {
+    pub points: Vec<[f64; 2]>,
+}
+
+/// The centre of a circle of radius `r` through `points` (least squares, Gauss–Newton from
+/// `start`) and its covariance for returns with range noise `sigma`; `None` when the
+/// points do not fix it (too few, or the fit does not settle).
+fn fit_fixed_radius(points: &[[f64; 2]], r: f64, start: [f64; 2], sigma: f64) -> Option<([f64; 2], Matrix2<f64>)> {
+    if points.len() < 3 {
+        return None;
+    }
+    let mut c = Vector2::new(start[0], start[1]);
+    let mut jtj = Matrix2::zeros();
+    for _ in 0..8 {
+        jtj = Matrix2::zeros();
+        let mut jtr = Vector2::zeros();
+        for p in points {
+            let d = Vector2::new(p[0] - c[0], p[1] - c[1]);
+            let n = d.norm().max(1e-9);
+            let j = -d / n;
+            jtj += j * j.transpose();
+            jtr += j * (n - r);
+        }
+        let step = jtj.try_inverse()? * jtr;
+        c -= step;
+        if step.norm() < 1e-5 {
+            break;
+        }
+    }
+    let cov = jtj.try_inverse()? * (sigma * sigma);
+    (c.iter().all(|v| v.is_finite()) && cov.iter().all(|v| v.is_finite())).then_some(([c[0], c[1]], cov))
 }
 
 #[derive(Debug, Clone)]
@@ -67,6 +127,9 @@ pub struct Track {
     pub last_sensor: SensorKind,
     pub born_s: f64,
     pub updated_s: f64,
+    /// Last LiDAR update of its position (s): the radar's ranges, or the LiDAR's when part
+    /// of the object is hidden, do not place a track.
+    pub lidar_s: f64,
     pub hits: u32,
 }
 
@@ -96,7 +159,7 @@ pub(crate) fn in_sector(bearing: f64, start: f64, width: f64) -> bool {
 /// Splits a scan (sorted by bearing) into clusters and fits a circle to each small one,
 /// the whole scan seen from one pose (a robot standing still).
 pub fn detect(scan: &LidarScan, robot: &Pose2D, cfg: &TrackerConfig) -> Vec<Detection> {
-    detect_moving(scan, |_| *robot, cfg)
+    detect_moving(scan, |_| *robot, cfg, &mut Vec::new())
 }
 
 /// One return, placed in the world with the robot's pose when it was taken.
@@ -155,7 +218,14 @@ struct Cluster {
 /// unseen returns, a piece of wall whose rest lies in the blanked sector. A cluster keeps
 /// growing across a gap where the returns continue its straight line (a wall seen at a
 /// grazing angle, its returns far apart), so a wall does not fall apart into small pieces.
-pub fn detect_moving(scan: &LidarScan, pose_at: impl Fn(f64) -> Pose2D, cfg: &TrackerConfig) -> Vec<Detection> {
+///
+/// The structure's returns, `structure_spacing_m` apart, go to `structure` (world frame).
+pub fn detect_moving(
+    scan: &LidarScan,
+    pose_at: impl Fn(f64) -> Pose2D,
+    cfg: &TrackerConfig,
+    structure: &mut Vec<[f64; 2]>,
+) -> Vec<Detection> {
     let mut clusters: Vec<Cluster> = Vec::new();
     // Whether the previous return (cyclically: the scan's last for its first) went unseen.
     let mut after_gap = false;
@@ -205,17 +275,23 @@ pub fn detect_moving(scan: &LidarScan, pose_at: impl Fn(f64) -> Pose2D, cfg: &Tr
         }
         after_gap = false;
     }
-    // Cyclically, the scan's last return precedes its first.
-    if let Some(last) = scan.points().last()
-        && !last.range_m.is_finite()
-        && blanked(last.angle_rad)
+    // Cyclically, the scan's last return precedes its first: a blanked one at either end
+    // hides what the clusters at both ends may continue into (a post straight ahead, on
+    // the edge of a sector that starts at 0°, is seen only at the scan's end).
+    let (first, last) = (scan.points().first(), scan.points().last());
+    let unseen = |p: Option<&ipc_types::LidarPoint>| p.is_some_and(|p| !p.range_m.is_finite() && blanked(p.angle_rad));
+    let seen = |p: Option<&ipc_types::LidarPoint>| p.is_some_and(|p| p.range_m.is_finite());
+    if unseen(last)
+        && seen(first)
+        && let Some(c) = clusters.first_mut()
     {
-        if let Some(c) = clusters.first_mut() {
-            c.open_start = true;
-        }
-        if let Some(c) = clusters.last_mut() {
-            c.open_end = true;
-        }
+        c.open_start = true;
+    }
+    if unseen(first)
+        && seen(last)
+        && let Some(c) = clusters.last_mut()
+    {
+        c.open_end = true;
     }
     // The scan wraps at 2π: the last cluster may continue the first.
     if clusters.len() > 1 {
@@ -234,11 +310,18 @@ pub fn detect_moving(scan: &LidarScan, pose_at: impl Fn(f64) -> Pose2D, cfg: &Tr
             let world: Vec<[f64; 2]> = cl.pts.iter().map(|p| p.world).collect();
             let (mean, _, length, across) = line_fit(&world);
             let width = dist(world[0], *world.last().unwrap()).max(length);
-            if width > cfg.max_obstacle_width_m {
-                return None;
-            }
             let straight = across < 1.2 * cfg.lidar_sigma_m && length >= 0.35;
-            if straight && (cl.open_start || cl.open_end) {
+            if width > cfg.max_obstacle_width_m || (straight && (cl.open_start || cl.open_end)) {
+                let mut last: Option<[f64; 2]> = None;
+                for (i, p) in world.iter().enumerate() {
+                    let end = i + 1 == world.len();
+                    if last.is_none_or(|l| {
+                        dist(l, *p) >= cfg.structure_spacing_m || (end && dist(l, *p) > 0.3 * cfg.structure_spacing_m)
+                    }) {
+                        structure.push(*p);
+                        last = Some(*p);
+                    }
+                }
                 return None;
             }
             // The outermost returns lie on average half a beam step inside the edges.
@@ -247,25 +330,69 @@ pub fn detect_moving(scan: &LidarScan, pose_at: impl Fn(f64) -> Pose2D, cfg: &Tr
             // The visible arc is the near half of the circle: push the mean point back
             // along the line of sight by the radius.
             let radius = ((width + range * step) / 2.0).clamp(0.05, cfg.max_obstacle_width_m / 2.0);
+            let open = cl.open_start || cl.open_end;
+            if open && width <= PARTIAL_POST_WIDTH_M {
+                // Part of a small object is hidden: the mean is biased towards the visible
+                // part, but the nearest return is near the surface point facing the sensor
+                // (the hidden part lies beyond the sector's edge, the visible one before
+                // it), so the centre is behind that return along its line of sight.
+                let near = cl.pts.iter().min_by(|a, b| a.range.total_cmp(&b.range)).expect("non-empty");
+                let (dx, dy) = (near.world[0] - near.origin[0], near.world[1] - near.origin[1]);
+                let d = dx.hypot(dy).max(1e-6);
+                // Half hidden, its visible width is one radius; more visible, up to two:
+                // take the larger (safe) one.
+                let radius = width.clamp(0.05, cfg.max_obstacle_width_m / 2.0);
+                let center = [near.world[0] + radius * dx / d, near.world[1] + radius * dy / d];
+                let partial = Some(PartialView { points: world });
+                return Some(Detection { center, radius, partial });
+            }
+            // A larger one (a piece of a box, a wall's corner) is kept as the circle over its
+            // visible part, which covers what is seen.
             let o = cl.pts[cl.pts.len() / 2].origin;
             let (dx, dy) = (mean[0] - o[0], mean[1] - o[1]);
             let d = dx.hypot(dy).max(1e-6);
-            Some(Detection { center: [mean[0] + radius * dx / d, mean[1] + radius * dy / d], radius })
+            let partial = open.then(|| PartialView { points: world.clone() });
+            Some(Detection { center: [mean[0] + radius * dx / d, mean[1] + radius * dy / d], radius, partial })
         })
         .collect()
+}
+
+/// A point of structure (a wall) the LiDAR saw.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StructurePoint {
+    pub p: [f64; 2],
+    pub seen_s: f64,
+}
+
+/// Most structure points remembered; the oldest go first.
+const MAX_STRUCTURE_POINTS: usize = 2000;
+
+/// Kalman update of a track with a range `rho` (variance `r`) from `origin` to its surface.
+fn range_correction(t: &mut Track, origin: [f64; 2], rho: f64, r: f64) {
+    let (dx, dy) = (t.x[0] - origin[0], t.x[1] - origin[1]);
+    let dist = (dx * dx + dy * dy).sqrt().max(1e-6);
+    let h = Vector4::new(dx / dist, dy / dist, 0.0, 0.0);
+    let s = (h.transpose() * t.p * h)[0] + r;
+    let k = t.p * h / s;
+    t.x += k * (rho - (dist - t.radius));
+    let ikh = Matrix4::identity() - k * h.transpose();
+    t.p = ikh * t.p * ikh.transpose() + k * k.transpose() * r;
+    t.p = (t.p + t.p.transpose()) * 0.5;
 }
 
 #[derive(Debug, Clone)]
 pub struct Tracker {
     pub cfg: TrackerConfig,
     pub tracks: Vec<Track>,
+    /// Points of structure (walls) near the robot.
+    pub structure: Vec<StructurePoint>,
     next_id: u32,
     now_s: f64,
 }
 
 impl Tracker {
     pub fn new(cfg: TrackerConfig) -> Self {
-        Self { cfg, tracks: Vec::new(), next_id: 1, now_s: 0.0 }
+        Self { cfg, tracks: Vec::new(), structure: Vec::new(), next_id: 1, now_s: 0.0 }
     }
 
     /// Constant-velocity prediction to `t` (s).
@@ -287,7 +414,16 @@ impl Tracker {
             qm[(j, i)] = dt3 / 2.0 * q;
             qm[(j, j)] = dt2 * q;
         }
+        let tau = self.cfg.hidden_velocity_tau_s;
+        let decay = (-dt / tau.max(1e-3)).exp();
+        let mut f_hidden = Matrix4::identity();
+        f_hidden[(0, 2)] = tau * (1.0 - decay);
+        f_hidden[(1, 3)] = tau * (1.0 - decay);
+        f_hidden[(2, 2)] = decay;
+        f_hidden[(3, 3)] = decay;
+        let now = self.now_s;
         for t in &mut self.tracks {
+            let f = if tau > 0.0 && now - t.lidar_s > 0.5 { &f_hidden } else { &f };
             t.x = f * t.x;
             t.p = f * t.p * f.transpose() + qm;
         }
@@ -316,7 +452,20 @@ impl Tracker {
                 .min_by(|a, b| a.1.total_cmp(&b.1));
             if let Some((j, _)) = best {
                 used[j] = true;
-                self.correct_position(ti, &detections[j], sigma);
+                let d = &detections[j];
+                let t = &self.tracks[ti];
+                let r_fit = Matrix2::identity() * (sigma * sigma + 0.02f64.powi(2));
+                match &d.partial {
+                    // Part hidden: the returns fitted with the track's radius, their
+                    // covariance saying how little a short arc fixes; the width says
+                    // nothing of the radius then.
+                    Some(view) if t.confirmed() && t.radius <= PARTIAL_POST_WIDTH_M => {
+                        if let Some((c, cov)) = fit_fixed_radius(&view.points, t.radius, t.center(), sigma) {
+                            self.correct_center(ti, c, cov + r_fit, None);
+                        }
+                    }
+                    _ => self.correct_center(ti, d.center, r_fit, Some(d.radius)),
+                }
             }
         }
         for (j, d) in detections.iter().enumerate() {
@@ -327,23 +476,25 @@ impl Tracker {
         let _ = robot;
     }
 
-    fn correct_position(&mut self, ti: usize, d: &Detection, sigma: f64) {
+    /// A LiDAR measurement of the centre with covariance `r` (and of the radius).
+    fn correct_center(&mut self, ti: usize, center: [f64; 2], r: Matrix2<f64>, radius: Option<f64>) {
         let now = self.now_s;
         let t = &mut self.tracks[ti];
         let h = SMatrix::<f64, 2, 4>::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0);
-        // The circle fit adds its own scatter to the range noise.
-        let r = Matrix2::identity() * (sigma * sigma + 0.02f64.powi(2));
         let s = h * t.p * h.transpose() + r;
         let Some(s_inv) = s.try_inverse() else { return };
         let k = t.p * h.transpose() * s_inv;
-        let y = Vector2::new(d.center[0] - t.x[0], d.center[1] - t.x[1]);
+        let y = Vector2::new(center[0] - t.x[0], center[1] - t.x[1]);
         t.x += k * y;
         let ikh = Matrix4::identity() - k * h;
         t.p = ikh * t.p * ikh.transpose() + k * r * k.transpose();
         t.p = (t.p + t.p.transpose()) * 0.5;
-        t.radius = 0.8 * t.radius + 0.2 * d.radius;
+        if let Some(radius) = radius {
+            t.radius = 0.8 * t.radius + 0.2 * radius;
+        }
         t.last_sensor = SensorKind::Lidar;
         t.updated_s = now;
+        t.lidar_s = now;
         t.hits = t.hits.saturating_add(1);
     }
 
@@ -361,6 +512,7 @@ impl Tracker {
             last_sensor: SensorKind::Lidar,
             born_s: self.now_s,
             updated_s: self.now_s,
+            lidar_s: self.now_s,
             hits: 1,
         });
         self.next_id += 1;
@@ -373,6 +525,20 @@ impl Tracker {
         let mut updated = 0;
         let mut taken = vec![false; self.tracks.len()];
         for &rho in ranges {
+            // A range that a wall the LiDAR mapped explains (its nearest point in the cone)
+            // is the wall, not a person: it must not drag a track there.
+            let wall = self
+                .structure
+                .iter()
+                .filter(|p| {
+                    let (dx, dy) = (p.p[0] - sensor.x, p.p[1] - sensor.y);
+                    in_sector(dy.atan2(dx) - sensor.yaw + fov / 2.0, 0.0, fov)
+                })
+                .map(|p| (p.p[0] - sensor.x).hypot(p.p[1] - sensor.y))
+                .fold(f64::INFINITY, f64::min);
+            if (rho - wall).abs() < 0.1 {
+                continue;
+            }
             let mut best: Option<(usize, f64)> = None;
             for (i, t) in self.tracks.iter().enumerate() {
                 if taken[i] || !t.confirmed() {
@@ -381,42 +547,72 @@ impl Tracker {
                 let (dx, dy) = (t.x[0] - sensor.x, t.x[1] - sensor.y);
                 let dist = (dx * dx + dy * dy).sqrt().max(1e-6);
                 let bearing = dy.atan2(dx) - sensor.yaw;
-                if !in_sector(bearing + fov / 2.0 + 0.1, 0.0, fov + 0.2) {
+                // A track the LiDAR no longer places may lag outside the cone the person
+                // walked into (its velocity decays): look a little wider for it.
+                let slack = if self.now_s - t.lidar_s > 0.5 { 0.45 } else { 0.1 };
+                if !in_sector(bearing + fov / 2.0 + slack, 0.0, fov + 2.0 * slack) {
                     continue;
                 }
                 let h = Vector4::new(dx / dist, dy / dist, 0.0, 0.0);
                 let s = (h.transpose() * t.p * h)[0] + sigma * sigma + 0.01f64.powi(2);
                 let y = rho - (dist - t.radius);
                 let m = y * y / s;
-                if m < self.cfg.gate_1d && best.is_none_or(|b| m < b.1) {
+                // Within the χ² gate, or within 0.3 m: a hidden track's velocity decays
+                // (hidden_velocity_tau_s), so one that walks on falls behind its ranges.
+                if (m < self.cfg.gate_1d || y.abs() < 0.3) && best.is_none_or(|b| m < b.1) {
                     best = Some((i, m));
                 }
             }
             if let Some((i, _)) = best {
                 taken[i] = true;
-                self.correct_range(i, rho, sensor, sigma);
+                self.correct_range(i, rho, sensor, fov, sigma);
                 updated += 1;
             }
         }
         updated
     }
 
-    fn correct_range(&mut self, i: usize, rho: f64, sensor: &Pose2D, sigma: f64) {
+    fn correct_range(&mut self, i: usize, rho: f64, sensor: &Pose2D, fov: f64, sigma: f64) {
         let now = self.now_s;
         let t = &mut self.tracks[i];
-        let (dx, dy) = (t.x[0] - sensor.x, t.x[1] - sensor.y);
-        let dist = (dx * dx + dy * dy).sqrt().max(1e-6);
-        let h = Vector4::new(dx / dist, dy / dist, 0.0, 0.0);
         // The surface point hit is uncertain with the radius: add that to the range noise.
-        let r = sigma * sigma + 0.01f64.powi(2);
-        let s = (h.transpose() * t.p * h)[0] + r;
-        let k = t.p * h / s;
-        t.x += k * (rho - (dist - t.radius));
-        let ikh = Matrix4::identity() - k * h.transpose();
-        t.p = ikh * t.p * ikh.transpose() + k * k.transpose() * r;
-        t.p = (t.p + t.p.transpose()) * 0.5;
+        range_correction(t, [sensor.x, sensor.y], rho, sigma * sigma + 0.01f64.powi(2));
+        // The echo came from inside the cone: a track outside it is pulled to its edge (a
+        // bearing pseudo-measurement, σ 0.08 rad), where the person must at least be.
+        let (dx, dy) = (t.x[0] - sensor.x, t.x[1] - sensor.y);
+        let r2 = (dx * dx + dy * dy).max(1e-6);
+        let bearing =
+            (dy.atan2(dx) - sensor.yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+        let edge = fov / 2.0 - 0.03;
+        if bearing.abs() > edge {
+            let h = Vector4::new(-dy / r2, dx / r2, 0.0, 0.0);
+            let r = 0.08f64.powi(2);
+            let s = (h.transpose() * t.p * h)[0] + r;
+            let k = t.p * h / s;
+            t.x += k * (edge.copysign(bearing) - bearing);
+            let ikh = Matrix4::identity() - k * h.transpose();
+            t.p = ikh * t.p * ikh.transpose() + k * k.transpose() * r;
+            t.p = (t.p + t.p.transpose()) * 0.5;
+        }
         t.last_sensor = SensorKind::Radar;
         t.updated_s = now;
+    }
+
+    /// Structure seen in a scan (points `structure_spacing_m` apart): a point near a
+    /// remembered one refreshes it, the others are added.
+    pub fn update_structure(&mut self, points: &[[f64; 2]]) {
+        let now = self.now_s;
+        let near = 0.6 * self.cfg.structure_spacing_m;
+        for p in points {
+            match self.structure.iter_mut().find(|s| dist(s.p, *p) < near) {
+                Some(s) => s.seen_s = now,
+                None => self.structure.push(StructurePoint { p: *p, seen_s: now }),
+            }
+        }
+        if self.structure.len() > MAX_STRUCTURE_POINTS {
+            self.structure.sort_by(|a, b| b.seen_s.total_cmp(&a.seen_s));
+            self.structure.truncate(MAX_STRUCTURE_POINTS);
+        }
     }
 
     /// Drops tracks by the death rules; `robot` and `coverage` say what the LiDAR can see.
@@ -429,19 +625,28 @@ impl Tracker {
                 return age <= cfg.tentative_s;
             }
             let (dx, dy) = (t.x[0] - robot.x, t.x[1] - robot.y);
+            let dist = dx.hypot(dy);
             let bearing = dy.atan2(dx) - robot.yaw;
-            let hidden = in_sector(bearing, coverage.blind_start, coverage.blind_width)
-                || (dx * dx + dy * dy).sqrt() > coverage.lidar_max_m;
+            // Not seeing it is evidence of absence only if all of it would be in view: its
+            // disc, grown by 2σ of its position, clear of the blanked sector's edges.
+            let sigma = t.p[(0, 0)].max(t.p[(1, 1)]).max(0.0).sqrt();
+            let margin = ((t.radius + 2.0 * sigma) / dist.max(1e-6)).min(1.0).asin();
+            let hidden = in_sector(bearing, coverage.blind_start - margin, coverage.blind_width + 2.0 * margin)
+                || dist > coverage.lidar_max_m;
             age <= if hidden { cfg.blind_coast_s } else { cfg.coast_s }
         });
-        // A coasting track slows down: an unobserved person is more likely to stand still
-        // than to keep walking forever.
-        for t in &mut self.tracks {
-            if now - t.updated_s > 0.5 {
-                t.x[2] *= 0.98;
-                t.x[3] *= 0.98;
+        let margin = 5f64.to_radians();
+        self.structure.retain(|s| {
+            let (dx, dy) = (s.p[0] - robot.x, s.p[1] - robot.y);
+            let d = dx.hypot(dy);
+            if d > cfg.structure_range_m {
+                return false;
             }
-        }
+            let bearing = dy.atan2(dx) - robot.yaw;
+            let hidden = in_sector(bearing, coverage.blind_start - margin, coverage.blind_width + 2.0 * margin)
+                || d > coverage.lidar_max_m;
+            now - s.seen_s <= if hidden { cfg.structure_memory_s } else { cfg.coast_s }
+        });
     }
 
     /// Robot centre to the nearest confirmed track's surface.
@@ -542,7 +747,9 @@ mod tests {
         assert_eq!(t.last_sensor, SensorKind::Radar);
         let mean = errs.iter().sum::<f64>() / errs.len() as f64;
         assert!(mean < 0.05, "blind-spot range error {mean:.3} m");
-        assert!((t.x[3] - 0.3).abs() < 0.15, "vy {} for a 0.3 m/s walk", t.x[3]);
+        // Ranges alone do not say whether a hidden walker walks on or stops; the velocity
+        // decays towards standing (hidden_velocity_tau_s) and stays on the walk's side.
+        assert!((0.0..=0.45).contains(&t.x[3]) && t.x[2].abs() < 0.15, "v ({}, {}) for a 0.3 m/s walk", t.x[2], t.x[3]);
     }
 
     /// A 720-point scan of the segment y = 1, x ∈ [x0, x1] seen from the origin, blanked in
@@ -596,7 +803,7 @@ mod tests {
             p.range_m = one.points.iter().find(|q| q.angle_rad == p.angle_rad).unwrap().range_m;
         }
         let cfg = TrackerConfig::default();
-        let moving = detect_moving(&scan, pose_at, &cfg);
+        let moving = detect_moving(&scan, pose_at, &cfg, &mut Vec::new());
         assert_eq!(moving.len(), 1, "{moving:?}");
         let err = dist(moving[0].center, post.0);
         let naive = detect(&scan, &Pose2D::default(), &cfg);
