@@ -78,6 +78,9 @@ pub struct ConstraintConfig {
     pub v_max_mps: f64,
     /// `|ω| ≤ omega_max_radps`.
     pub omega_max_radps: f64,
+    /// Within `d_safe` of an obstacle already, require only getting no closer, so that the
+    /// robot can move out instead of halting there for good ([`crate::Problem::escape`]).
+    pub escape_inside_d_safe: bool,
 }
 
 impl Default for ConstraintConfig {
@@ -91,6 +94,7 @@ impl Default for ConstraintConfig {
             y_max_m: b.y_max,
             v_max_mps: b.v_max,
             omega_max_radps: b.omega_max,
+            escape_inside_d_safe: true,
         }
     }
 }
@@ -332,6 +336,7 @@ impl Config for NmpcConfig {
             return Err(Invalid::new("planner.lookahead_m", "more than 20000 samples: raise planner.resolution_m"));
         }
         non_negative("planner.hysteresis", p.hysteresis)?;
+        non_negative("planner.preference", p.preference)?;
         in_range("planner.bend_radius_m", p.bend_radius_m, 0.0, 2.0)?;
         let s = &self.solver;
         if s.max_iterations == 0 {

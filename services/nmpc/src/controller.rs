@@ -61,6 +61,7 @@ impl Controller {
         problem.d_safe = cfg.constraints.d_safe_m;
         problem.robot_radius = cfg.model.robot_radius_m;
         problem.constraint = cfg.constraint_mode();
+        problem.escape = cfg.constraints.escape_inside_d_safe;
         Self {
             planner: Planner::new(cfg.planner_settings()),
             sqp: Sqp::new(cfg.sqp_settings()),

@@ -61,6 +61,12 @@ pub fn distance(p: &Problem, i: usize, k: usize, px: f64, py: f64) -> (f64, [f64
     (r - o.radius - p.robot_radius, n)
 }
 
+/// The distance obstacle `i` must be kept at: `d_safe`, or with [`Problem::escape`] and the
+/// robot already closer, its present distance.
+pub fn required(p: &Problem, i: usize) -> f64 {
+    if p.escape { p.d_safe.min(distance(p, i, 0, p.x0.x, p.x0.y).0) } else { p.d_safe }
+}
+
 /// Which terms to sum; see [`objective_with`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Terms {
@@ -144,7 +150,7 @@ pub fn violation(p: &Problem, x: &[State]) -> (f64, f64) {
         for i in 0..p.obstacles.len() {
             let (d, _) = distance(p, i, k, s.x, s.y);
             least = least.min(d);
-            worst = worst.max(p.d_safe - d);
+            worst = worst.max(required(p, i) - d);
         }
     }
     (worst, least)
@@ -158,7 +164,7 @@ pub fn stage_violation_sum(p: &Problem, x: &[State]) -> f64 {
         let mut w = p.bounds.position_violation(s.x, s.y);
         for i in 0..p.obstacles.len() {
             let (d, _) = distance(p, i, k, s.x, s.y);
-            w = w.max(p.d_safe - d);
+            w = w.max(required(p, i) - d);
         }
         sum += w.max(0.0);
     }

@@ -147,6 +147,7 @@ pub fn solve_instance(inst: &Instance, deployed: bool, sqp: &mut Sqp, out: &mut 
     let cfg = NmpcConfig::default();
     let mut p = inst.problem.clone();
     p.potential = cfg.potential();
+    p.escape = cfg.constraints.escape_inside_d_safe;
     sqp.solve(&p, Some(&inst.guess), out);
     // A second start along the reference bent around the obstacles.
     let mut pts = vec![p.x0.position()];

@@ -36,7 +36,10 @@
 //!    `d_safe + margin` (0.02 m), on the side that minimises `∫ e² ds` (the quantity the path
 //!    RMSE measures); overlapping obstacles form groups passed as one; slopes are limited
 //!    and valleys rounded (`bend_radius_m`) so the robot can follow; a side, once taken, is
-//!    kept unless the other is 25 % better. This breaks the symmetric local minimum
+//!    kept unless the other is 25 % better, and the robot keeps right (`preferred_side`) unless
+//!    the left is 15 % better: a fixed convention, so that a centimetre of tracking noise
+//!    when the first obstacle on the line is seen does not pick the side, and what is met
+//!    later is expected on the side already taken. This breaks the symmetric local minimum
 //!    deterministically and decides with all tracked obstacles in view, not only those
 //!    inside the 2 s horizon. If no side of some group fits in the workspace, or the goal
 //!    is within `d_safe` of an obstacle, the corridor is blocked: **Halted**.
@@ -113,6 +116,7 @@
 //! y_max_m = 2.0
 //! v_max_mps = 0.15
 //! omega_max_radps = 0.8
+//! escape_inside_d_safe = true
 //! [reference]
 //! speed_mps = 0.15
 //! goal = [4.0, 0.0, 0.0]
@@ -126,6 +130,8 @@
 //! lookahead_m = 4.0
 //! hysteresis = 0.25
 //! bend_radius_m = 0.25
+//! preferred_side = "right"
+//! preference = 0.15
 //! [solver]
 //! max_iterations = 3
 //! real_time = true

@@ -39,15 +39,32 @@ pub struct PlannerSettings {
     /// detour starts and ends): a ball of this radius rolled along the offsets fills what
     /// the robot could only take by turning on the spot.
     pub bend_radius_m: f64,
+    /// The side preferred when both are about equally good, as with obstacles on the path's
+    /// line: a convention (keep right, as in shared aisles), so that what is met later is
+    /// expected on the side already taken, instead of the side that a centimetre of
+    /// tracking noise favoured when the first obstacle was seen.
+    pub preferred_side: Side,
+    /// Relative gain needed to pass a group on the other side than `preferred_side`.
+    pub preference: f64,
 }
 
 impl Default for PlannerSettings {
     fn default() -> Self {
-        Self { margin_m: 0.02, slope: 1.0, resolution_m: 0.02, lookahead_m: 4.0, hysteresis: 0.25, bend_radius_m: 0.25 }
+        Self {
+            margin_m: 0.02,
+            slope: 1.0,
+            resolution_m: 0.02,
+            lookahead_m: 4.0,
+            hysteresis: 0.25,
+            bend_radius_m: 0.25,
+            preferred_side: Side::Right,
+            preference: 0.15,
+        }
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Side {
     Left,
     Right,
@@ -98,6 +115,7 @@ pub struct Planner {
     ball: Vec<f64>,
     blocking: Vec<usize>,
     radius: Vec<f64>,
+    beside: Vec<bool>,
     parent: Vec<usize>,
     group_of: Vec<usize>,
     groups: Vec<Group>,
@@ -187,8 +205,22 @@ impl Planner {
             self.radius.push(o.radius + clearance + st.margin_m);
             self.parent.push(i);
         }
+        // Only discs beside the window join groups: a wall behind the robot must not tie the
+        // walls on its left and right into one obstacle to be passed on one side.
+        self.beside.clear();
+        for (i, o) in obstacles.iter().enumerate() {
+            let r = self.radius[i];
+            self.beside.push((0..j_count).any(|j| {
+                let (p, n) = (self.base[j], self.normal[j]);
+                let (dx, dy) = (o.center[0] - p[0], o.center[1] - p[1]);
+                (dx * n[1] - dy * n[0]).abs() < r
+            }));
+        }
         for i in 0..obstacles.len() {
             for k in i + 1..obstacles.len() {
+                if !(self.beside[i] && self.beside[k]) {
+                    continue;
+                }
                 let (a, b) = (obstacles[i].center, obstacles[k].center);
                 if (a[0] - b[0]).hypot(a[1] - b[1]) < self.radius[i] + self.radius[k] {
                     let (ri, rk) = (find(&mut self.parent, i), find(&mut self.parent, k));
@@ -343,6 +375,9 @@ impl Planner {
             if gr.remembered.is_some_and(|r| r != gr.side) {
                 factor *= 1.0 + self.settings.hysteresis;
             }
+            if gr.side != self.settings.preferred_side {
+                factor *= 1.0 + self.settings.preference;
+            }
         }
         Ok(Some(cost * factor + 1e-12 * (factor - 1.0)))
     }
@@ -365,7 +400,17 @@ impl Planner {
                 if lo[j] > up[j] {
                     continue;
                 }
-                match gr.side {
+                // A group beside the path (not across it anywhere) is passed on the path's
+                // side wherever it is: a large one (a wall round a corner) can lie below the
+                // path at one place and above it at another.
+                let side = if gr.blocking {
+                    gr.side
+                } else if up[j] <= 0.0 {
+                    Side::Left
+                } else {
+                    Side::Right
+                };
+                match side {
                     Side::Left => self.lim_lo[j] = self.lim_lo[j].max(up[j]),
                     Side::Right => self.lim_hi[j] = self.lim_hi[j].min(lo[j]),
                 }

@@ -178,6 +178,12 @@ pub struct Problem {
     pub d_safe: f64,
     pub robot_radius: f64,
     pub constraint: ConstraintMode,
+    /// When the robot already is within `d_safe` of an obstacle (it was pushed, or the
+    /// obstacle came to it, or its estimate moved), require only that it get no closer
+    /// (`d_{i,k} ≥ d_{i,0}`), so that moving out is feasible: with `d ≥ d_safe` as written
+    /// the problem is infeasible from there and the robot would halt inside for good. Off
+    /// for the paper's formulation as written.
+    pub escape: bool,
 }
 
 impl Problem {
@@ -196,6 +202,7 @@ impl Problem {
             d_safe: 0.5,
             robot_radius: 0.0,
             constraint: ConstraintMode::Hard,
+            escape: false,
         }
     }
 

@@ -40,6 +40,8 @@ pub struct Sqp {
     du: Vec<Control>,
     /// Obstacles (indices into the problem's) that get rows in the QP.
     slots: Vec<usize>,
+    /// Per slot: the distance its obstacle must be kept at.
+    required: Vec<f64>,
     /// Per stage and slot: distance and its gradient at the iterate.
     lin: Vec<(f64, [f64; 2])>,
 }
@@ -55,6 +57,7 @@ impl Sqp {
             x_trial: Vec::new(),
             du: Vec::new(),
             slots: Vec::new(),
+            required: Vec::new(),
             lin: Vec::new(),
         }
     }
@@ -122,7 +125,7 @@ impl Sqp {
             }
             self.linearise(p);
             let ws = &mut self.workspaces[w];
-            assemble(ws, p, &self.x, &self.u, &self.lin, &self.settings);
+            assemble(ws, p, &self.x, &self.u, &self.lin, &self.required, &self.settings);
             let outcome = match ws.solve() {
                 Ok(o) => o,
                 Err(e) => {
@@ -259,9 +262,11 @@ impl Sqp {
     /// (reach `v_max · k · dt` from `x0`). The rest can neither be active nor cost anything.
     fn select_slots(&mut self, p: &Problem) {
         self.slots.clear();
+        self.required.clear();
         let range = match p.potential {
             Potential::Literal => {
                 self.slots.extend(0..p.obstacles.len());
+                self.required.extend((0..p.obstacles.len()).map(|i| cost::required(p, i)));
                 return;
             }
             Potential::Cutoff { distance_m } => distance_m.max(p.d_safe),
@@ -276,6 +281,7 @@ impl Sqp {
             });
             if near {
                 self.slots.push(i);
+                self.required.push(cost::required(p, i));
             }
         }
     }
@@ -362,7 +368,7 @@ fn merit_of(p: &Problem, x: &[State], u: &[Control], s: &SqpSettings) -> f64 {
     for (k, st) in x.iter().enumerate().skip(1) {
         let mut v = p.bounds.position_violation(st.x, st.y);
         for i in 0..p.obstacles.len() {
-            v = v.max(p.d_safe - distance(p, i, k, st.x, st.y).0);
+            v = v.max(cost::required(p, i) - distance(p, i, k, st.x, st.y).0);
         }
         let v = v.max(0.0);
         pen += v;
@@ -372,7 +378,17 @@ fn merit_of(p: &Problem, x: &[State], u: &[Control], s: &SqpSettings) -> f64 {
 }
 
 /// Fills P, q, A, b of the QP around the roll-out `(x, u)`.
-fn assemble(ws: &mut QpWorkspace, p: &Problem, x: &[State], u: &[Control], lin: &[(f64, [f64; 2])], s: &SqpSettings) {
+/// `required[j]`: the distance slot `j`'s obstacle must be kept at ([`cost::required`]).
+#[allow(clippy::too_many_arguments)]
+fn assemble(
+    ws: &mut QpWorkspace,
+    p: &Problem,
+    x: &[State],
+    u: &[Control],
+    lin: &[(f64, [f64; 2])],
+    required: &[f64],
+    s: &SqpSettings,
+) {
     let l = ws.layout;
     let n = l.n;
     let m = l.m_obs;
@@ -481,7 +497,7 @@ fn assemble(ws: &mut QpWorkspace, p: &Problem, x: &[State], u: &[Control], lin: 
             ws.a.push(row, l.ix(k, 0), -nv[0]);
             ws.a.push(row, l.ix(k, 1), -nv[1]);
             ws.a.push(row, l.is(k), -1.0);
-            ws.b[row] = d - p.d_safe;
+            ws.b[row] = d - required[j];
         }
     }
     if l.has_slack() {
@@ -543,7 +559,7 @@ mod tests {
                 (0..4).filter(|&j| m.position_bounds[k][j] != 0.0).map(|j| m.position_bounds[k][j] * g[j]).sum::<f64>();
             for i in 0..p.obstacles.len() {
                 let mu = m.obstacles[k * p.obstacles.len() + i];
-                l += mu * (p.d_safe - cost::distance(p, i, k + 1, s.x, s.y).0);
+                l += mu * (cost::required(p, i) - cost::distance(p, i, k + 1, s.x, s.y).0);
             }
         }
         l
@@ -588,7 +604,7 @@ mod tests {
             for i in 0..p.obstacles.len() {
                 let mu = m.obstacles[k * p.obstacles.len() + i];
                 let s = s.x[k + 1];
-                compl = compl.max((mu * (p.d_safe - cost::distance(p, i, k + 1, s.x, s.y).0)).abs());
+                compl = compl.max((mu * (cost::required(p, i) - cost::distance(p, i, k + 1, s.x, s.y).0)).abs());
             }
             let b = p.bounds;
             let g = [u[k].v - b.v_max, -u[k].v - b.v_max, u[k].omega - b.omega_max, -u[k].omega - b.omega_max];
