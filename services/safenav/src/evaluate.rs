@@ -56,15 +56,47 @@ pub fn distance_to_path(p: [f64; 2], path: &[[f64; 2]]) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
-/// Path error sampled uniformly along the reference (the paper's Table 1 measure): for each
-/// of `n` stations along the path, the distance from the reference point to the nearest
-/// point of the driven trajectory. Uniform sampling keeps a robot that lingers somewhere
-/// from weighting that place more.
+/// Path error sampled uniformly along the reference (the paper's Table 1 measure): at each
+/// of `n` stations along the path, the lateral distance of the driven trajectory from the
+/// reference there (where the trajectory crosses the station's normal; the least one if it
+/// crosses more than once). Uniform sampling keeps a robot that lingers somewhere from
+/// weighting that place more. A station the trajectory never reached gets its distance to
+/// the trajectory's nearest point. This is the measure [`path_error_floor`] bounds: each
+/// crossing lies in the free set of its station.
 pub fn path_error(reference: &[[f64; 2]], driven: &[[f64; 2]], n: usize) -> Vec<f64> {
-    if driven.len() < 2 {
+    if driven.len() < 2 || n < 2 {
         return Vec::new();
     }
-    stations(reference, n).into_iter().map(|(p, _)| distance_to_path(p, driven)).collect()
+    let total: f64 = reference.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).sum();
+    // Station and lateral distance of every driven point, following its progress (a window
+    // keeps a path that passes a place twice on the right lap).
+    let mut along = Vec::with_capacity(driven.len());
+    let mut s_prev = 0.0;
+    for q in driven {
+        let (s, e) = project(reference, *q, s_prev - 0.5, s_prev + 0.5)
+            .unwrap_or_else(|| (s_prev, distance_to_path(*q, reference)));
+        s_prev = s;
+        along.push((s, e));
+    }
+    stations(reference, n)
+        .into_iter()
+        .enumerate()
+        .map(|(k, (p, _))| {
+            let s = total * k as f64 / (n - 1) as f64;
+            along
+                .windows(2)
+                .filter_map(|w| {
+                    let ((s0, e0), (s1, e1)) = (w[0], w[1]);
+                    let (lo, hi) = (s0.min(s1), s0.max(s1));
+                    if s < lo || s > hi {
+                        return None;
+                    }
+                    Some(if hi - lo > 1e-12 { e0 + (e1 - e0) * (s - s0) / (s1 - s0) } else { e0.min(e1) })
+                })
+                .reduce(f64::min)
+                .unwrap_or_else(|| distance_to_path(p, driven))
+        })
+        .collect()
 }
 
 /// The station (arclength along `path`) of the point of `path` nearest to `p`, looking only
@@ -227,6 +259,23 @@ mod tests {
         let e = error_stats(&path_error(&reference, &driven, 101)).unwrap();
         assert!((e.mean - 0.2).abs() < 1e-9 && (e.rmse - 0.2).abs() < 1e-9);
         assert!(path_error(&reference, &driven[..1], 10).is_empty());
+    }
+
+    #[test]
+    fn path_error_is_lateral_not_the_nearest_point() {
+        // A tent: up to (2, 1) and back down. At x = 1 the path is 0.5 m off the line, but
+        // its nearest point to (1, 0) is only 0.5/√1.25 ≈ 0.447 m away: the measure is the
+        // lateral one, the one the floor bounds (the integral of the tent's e² is 1/3).
+        let reference = [[0.0, 0.0], [4.0, 0.0]];
+        let driven: Vec<[f64; 2]> =
+            (0..=400).map(|k| k as f64 / 100.0).map(|x| [x, 1.0 - (x - 2.0).abs() / 2.0]).collect();
+        let e = path_error(&reference, &driven, 401);
+        assert!((e[100] - 0.5).abs() < 1e-9, "{}", e[100]);
+        let stats = error_stats(&e).unwrap();
+        assert!((stats.rmse - (1.0f64 / 3.0).sqrt()).abs() < 5e-3, "{}", stats.rmse);
+        // A robot that stopped at x = 1 leaves the stations after it at their distance to it.
+        let short = path_error(&reference, &driven[..=100], 5);
+        assert!((short[4] - (9.0f64 + 0.25).sqrt()).abs() < 1e-9, "{}", short[4]);
     }
 
     #[test]
