@@ -7,6 +7,9 @@
 //! - `unplug:DEVICE@T+D`, `corrupt:DEVICE@T+D` (also `stall`, `drop`, `error`,
 //!   `reboot`): done by the simulator's emulated device, as `safenav-sim --fault`.
 //!
+//! - `stress:cpu@T+D`: CPU hogs, one busy thread per core, for D seconds: deadline misses
+//!   must end in stops, never in motion on a stale command.
+//!
 //! T is simulated time (s since the simulator started, the recording's `sim_time_s`).
 //! SERVICE is one of the launcher's processes (`lidar`, `imu`, `radar`, `ekf`, `nmpc`,
 //! `watchdog`, `base`; the drivers also by their device's name); DEVICE one of `rplidar`,
@@ -19,7 +22,7 @@ use serde_json::{Value, json};
 /// The processes a fault can hit, by the launcher's name.
 pub const SERVICES: [&str; 7] = ["lidar", "imu", "radar", "ekf", "nmpc", "watchdog", "base"];
 pub const DEVICES: [&str; 3] = ["rplidar", "bno055", "a121"];
-const DEVICE_FAULTS: [&str; 6] = ["unplug", "corrupt", "stall", "drop", "error", "reboot"];
+pub const DEVICE_FAULTS: [&str; 6] = ["unplug", "corrupt", "stall", "drop", "error", "reboot"];
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Injection {
@@ -34,6 +37,16 @@ pub struct Injection {
 impl Injection {
     pub fn is_device_fault(&self) -> bool {
         DEVICE_FAULTS.contains(&self.kind.as_str())
+    }
+
+    /// `kill` or `stop` of a process.
+    pub fn is_process_fault(&self) -> bool {
+        matches!(self.kind.as_str(), "kill" | "stop")
+    }
+
+    /// `kind:target`, the fault's name in tables.
+    pub fn name(&self) -> String {
+        format!("{}:{}", self.kind, self.target)
     }
 
     /// The simulator's `--fault` argument for a device fault.
@@ -83,6 +96,13 @@ impl std::str::FromStr for Injection {
             "kill" | "stop" => {
                 Ok(Self { kind: kind.into(), target: target.into(), at_s, duration_s: duration_s.unwrap_or(0.0) })
             }
+            "stress" if target != "cpu" => {
+                Err(bad(format!("stress has one target, cpu: stress:cpu@T+D, not {target:?}")))
+            }
+            "stress" => match duration_s {
+                Some(d) if d > 0.0 => Ok(Self { kind: kind.into(), target: target.into(), at_s, duration_s: d }),
+                _ => Err(bad("a stress needs a duration: stress:cpu@T+D".into())),
+            },
             k if DEVICE_FAULTS.contains(&k) => {
                 if !DEVICES.contains(&target) {
                     return Err(bad(format!("unknown device {target:?} (one of {})", DEVICES.join(", "))));
@@ -95,7 +115,49 @@ impl std::str::FromStr for Injection {
                     _ => Err(bad(format!("a device fault needs a duration: {k}:{target}@T+D"))),
                 }
             }
-            k => Err(bad(format!("unknown kind {k:?} (kill, stop, {})", DEVICE_FAULTS.join(", ")))),
+            k => Err(bad(format!("unknown kind {k:?} (kill, stop, stress, {})", DEVICE_FAULTS.join(", ")))),
+        }
+    }
+}
+
+/// CPU hogs: one busy thread per core until dropped (`stress:cpu`). Threads of the
+/// launcher, at the services' own priority, so the stack competes for every core.
+pub struct Hogs {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl Hogs {
+    pub fn start() -> Self {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let n = std::thread::available_parallelism().map_or(2, |n| n.get());
+        let stop = std::sync::Arc::new(AtomicBool::new(false));
+        let threads = (0..n)
+            .map(|_| {
+                let stop = stop.clone();
+                std::thread::spawn(move || {
+                    let mut x = 0u64;
+                    while !stop.load(Ordering::Relaxed) {
+                        for _ in 0..10_000 {
+                            x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+                        }
+                    }
+                })
+            })
+            .collect();
+        Self { stop, threads }
+    }
+
+    pub fn threads(&self) -> usize {
+        self.threads.len()
+    }
+}
+
+impl Drop for Hogs {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
         }
     }
 }
@@ -113,6 +175,7 @@ impl std::str::FromStr for Injection {
 /// Each is `null` if it did not happen before the run ended; `already_stopped` says the
 /// robot was not moving when the fault came (a stop then proves nothing).
 pub fn outcome(inj: &Injection, fault_ns: u64, end_ns: u64, rec: &Record) -> Value {
+    let fired_at_s = rec.truth.first().map(|t| t.sim_time_s + (fault_ns as f64 - t.header.stamp_ns as f64) / 1e9);
     let ms = |t: u64| t.saturating_sub(fault_ns) as f64 / 1e6;
     let detected = rec
         .safety
@@ -147,6 +210,7 @@ pub fn outcome(inj: &Injection, fault_ns: u64, end_ns: u64, rec: &Record) -> Val
         "wheels_stopped_after_ms": wheels,
         "resumed_after_ms": resumed,
         "already_stopped": !moving_before,
+        "fired_at_s": fired_at_s,
     })
 }
 
@@ -166,6 +230,9 @@ mod tests {
         let i: Injection = "unplug:rplidar@20+3".parse().unwrap();
         assert!(i.is_device_fault());
         assert_eq!(i.sim_argument(), "rplidar:unplug@20+3");
+        let i: Injection = "stress:cpu@5+10".parse().unwrap();
+        assert!(!i.is_device_fault() && !i.is_process_fault());
+        assert_eq!((i.name().as_str(), i.end_s()), ("stress:cpu", 15.0));
         for (spec, says) in [
             ("kill:ekf", "KIND:TARGET@T"),
             ("kill:planner@1", "unknown service"),
@@ -174,6 +241,8 @@ mod tests {
             ("unplug:ekf@1+1", "unknown device"),
             ("corrupt:a121@1", "needs a duration"),
             ("melt:ekf@1", "unknown kind"),
+            ("stress:cpu@1", "needs a duration"),
+            ("stress:gpu@1+2", "one target"),
             ("kill:ekf@-1", "seconds"),
             ("stop:ekf@1+NaN", "seconds"),
         ] {

@@ -7,11 +7,13 @@
 //! Exit codes: 0 success, 1 nothing received / runtime failure, 2 usage, 69 IPC
 //! unavailable.
 
+mod checks;
 mod emulate;
 mod evaluate;
 mod fast;
 #[cfg(test)]
 mod fast_scenarios;
+mod faults;
 mod inject;
 mod json;
 mod latency;
@@ -100,6 +102,14 @@ enum Command {
     /// the goal is reached or the scenario's time is up, and write the run folder with
     /// report.json and report.md.
     Run(run::RunArgs),
+    /// The fault matrix against the real multi-process stack: SIGKILL and SIGSTOP of every
+    /// service, every device fault of every device, random faults (seeded), optionally a CPU
+    /// stress and a soak; several faults per run, spaced to recover. Prints per fault the
+    /// count survived and the detection, stop and resumption times, and per run what was
+    /// lost (collisions, motion on stale commands, dead services, leaked or exposed iceoryx2
+    /// files). Writes faults.json and faults.md in the out folder. Exit 0: every fault
+    /// survived and nothing lost; 1: anything lost; 78: bad arguments or scenario.
+    Faults(faults::FaultsArgs),
     /// Run the EKF and the NMPC again on a run folder's recorded sensor data
     /// (deterministic, open loop: the recorded path) and make its report again, with how
     /// far the replayed estimates and commands are from the recorded ones.
@@ -153,6 +163,7 @@ fn run(cli: Cli) -> Result<i32, Box<dyn std::error::Error>> {
         Command::Echo { topic, count, timeout, json } => echo(&ipc()?, &shutdown, &topic, count, timeout, json),
         Command::Latency { duration, json } => latency::run(&ipc()?, &shutdown, duration, json),
         Command::Run(args) => run::run(&args, &shutdown),
+        Command::Faults(args) => faults::run(&args, &shutdown),
         Command::Replay(args) => replay::run(&args),
         Command::Nmpc(NmpcCommand::Solve { instance, deployed, json }) => {
             let text = match std::fs::read_to_string(&instance) {

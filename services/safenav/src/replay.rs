@@ -199,7 +199,8 @@ pub fn run(args: &ReplayArgs) -> Result<i32, Box<dyn std::error::Error>> {
     report["replay_of"] = json!(args.run_dir.display().to_string());
     report["agreement_with_the_run"] = replayed.agreement;
     report["plots"] = crate::plots::for_report(&sc, &replayed.record, &out);
-    crate::run::write_report(args.json, &out, &report)?;
+    crate::run::write_report(&out, &report)?;
+    crate::run::print_report(args.json, &out, &report)?;
     Ok(exit::OK)
 }
 

@@ -46,6 +46,19 @@ pub struct RunArgs {
     /// times.
     #[arg(long = "inject", value_name = "KIND:TARGET@T[+D]")]
     pub inject: Vec<crate::inject::Injection>,
+    /// The iceoryx2 domain of the stack (default `run<pid>`); `safenav faults` gives each of
+    /// its runs its own, so one run's files cannot hide another's leak.
+    #[arg(skip)]
+    pub domain: Option<String>,
+}
+
+/// What a finished run hands back: its exit code and, when it ran, the report and the
+/// record it was made from.
+pub struct Executed {
+    pub code: i32,
+    pub report: Option<serde_json::Value>,
+    pub record: Option<Record>,
+    pub out: PathBuf,
 }
 
 /// One supervised process.
@@ -77,6 +90,17 @@ impl Supervised {
     fn pid(&self) -> Option<u32> {
         self.child.as_ref().map(|c| c.id())
     }
+
+    /// Alive and not stopped (a SIGSTOPped process is alive but does nothing).
+    fn running(&mut self) -> bool {
+        let Some(c) = self.child.as_mut() else { return false };
+        if !matches!(c.try_wait(), Ok(None)) {
+            return false;
+        }
+        let stat = std::fs::read_to_string(format!("/proc/{}/stat", c.id())).unwrap_or_default();
+        let state = stat.rfind(')').and_then(|i| stat[i + 1..].split_whitespace().next());
+        !matches!(state, Some("T" | "t" | "Z" | "X") | None)
+    }
 }
 
 /// The binaries live next to this one (target/release or the install prefix).
@@ -107,18 +131,28 @@ fn find_scenario(spec: &str) -> Result<PathBuf, String> {
 }
 
 pub fn run(args: &RunArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::error::Error>> {
+    let done = execute(args, shutdown)?;
+    if let Some(report) = &done.report {
+        print_report(args.json, &done.out, report)?;
+    }
+    Ok(done.code)
+}
+
+/// The run without printing: the run folder is written, the report and record returned.
+pub fn execute(args: &RunArgs, shutdown: &Shutdown) -> Result<Executed, Box<dyn std::error::Error>> {
+    let refused = |code| Executed { code, report: None, record: None, out: PathBuf::new() };
     let scenario_path = match find_scenario(&args.scenario) {
         Ok(p) => p,
         Err(e) => {
             eprintln!("safenav: {e}");
-            return Ok(exit::CONFIG);
+            return Ok(refused(exit::CONFIG));
         }
     };
     let scenario: Scenario = match safenav_runtime::config::load(Some(&scenario_path)) {
         Ok(s) => s,
         Err(e) => {
             eprintln!("safenav: {e}");
-            return Ok(exit::CONFIG);
+            return Ok(refused(exit::CONFIG));
         }
     };
     let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
@@ -131,11 +165,11 @@ pub fn run(args: &RunArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::erro
     if args.fast {
         if !args.inject.is_empty() {
             eprintln!("safenav: --inject needs the multi-process run (faults kill and stop processes); drop --fast");
-            return Ok(exit::USAGE);
+            return Ok(refused(exit::USAGE));
         }
         return run_fast(args, &scenario, &out);
     }
-    let domain_name = format!("run{}", std::process::id());
+    let domain_name = args.domain.clone().unwrap_or_else(|| format!("run{}", std::process::id()));
     let domain = Domain::new(&domain_name)?;
     let configs = write_configs(&scenario, &cfg_dir)?;
     let s = |v: &str| v.to_string();
@@ -186,43 +220,100 @@ pub fn run(args: &RunArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::erro
     let mut rec = Record::default();
     let mut tape = crate::recording::Tape::create(&out.join("recording.mcap"));
     let mut faults = Faults::new(&args.inject);
-    let outcome =
-        supervise(&ipc, &scenario, args, shutdown, &mut procs, &domain_name, &mut rec, &mut tape, &mut faults);
+    let mut probes = Probes::new(&domain_name);
+    let outcome = supervise(
+        &ipc,
+        &scenario,
+        args,
+        shutdown,
+        &mut procs,
+        &domain_name,
+        &mut rec,
+        &mut tape,
+        &mut faults,
+        &mut probes,
+    );
     let cpu = resources(&procs);
+    let alive: std::collections::BTreeMap<_, _> = procs.iter_mut().map(|p| (p.name, p.running())).collect();
+    let running_end = crate::checks::ipc_files(&domain_name);
+    faults.end_stress();
     stop_all(&mut procs);
+    // What the services did not clean up themselves (one killed by the shutdown's SIGKILL),
+    // then this process's own node; whatever is left after that has leaked.
+    let reclaimed = ipc.cleanup_dead_nodes();
+    drop(ipc);
+    let after = crate::checks::ipc_files(&domain_name);
     let outcome = outcome?;
     let restarts = procs.iter().map(|p| (p.name, p.restarts)).collect();
     let mut report = build_report(&scenario, &rec, &outcome, &restarts, &cpu);
     report["faults"] = faults.report(&rec);
+    report["stale_motion"] = crate::checks::stale_motion(&rec, crate::checks::STALE_TOLERANCE_NS).to_json();
+    report["alive_at_end"] = json!(alive);
+    report["ipc"] =
+        crate::checks::ipc_report(&domain_name, probes.running_start.as_deref(), &running_end, &after, reclaimed);
+    report["resources_samples"] = json!(probes.samples);
     report["recording"] = crate::recording::for_report(tape.finish(), &out.join("recording.mcap"), &rec);
     report["plots"] = crate::plots::for_report(&scenario, &rec, &out);
-    write_report(args.json, out.as_ref(), &report)?;
+    write_report(out.as_ref(), &report)?;
     // Ctrl-C is the user's choice, not a failure; a run that missed its goal is.
-    Ok(if outcome.interrupted || outcome.reached { exit::OK } else { exit::FAILURE })
+    let code = if outcome.interrupted || outcome.reached { exit::OK } else { exit::FAILURE };
+    Ok(Executed { code, report: Some(report), record: Some(rec), out })
 }
 
-/// report.json and report.md into the run folder, and one of them to stdout.
-pub(crate) fn write_report(json_out: bool, out: &Path, report: &serde_json::Value) -> std::io::Result<()> {
-    let json = serde_json::to_string_pretty(report)?;
-    std::fs::write(out.join("report.json"), &json)?;
-    let md = report_markdown(report);
-    std::fs::write(out.join("report.md"), &md)?;
+/// report.json and report.md into the run folder.
+pub(crate) fn write_report(out: &Path, report: &serde_json::Value) -> std::io::Result<()> {
+    std::fs::write(out.join("report.json"), serde_json::to_string_pretty(report)?)?;
+    std::fs::write(out.join("report.md"), report_markdown(report))
+}
+
+/// One of report.json and report.md to stdout.
+pub(crate) fn print_report(json_out: bool, out: &Path, report: &serde_json::Value) -> std::io::Result<()> {
     if json_out {
-        println!("{json}");
+        println!("{}", serde_json::to_string_pretty(report)?);
     } else {
-        println!("{md}");
+        println!("{}", report_markdown(report));
         println!("run folder: {}", out.display());
     }
     Ok(())
 }
 
+/// What the launcher samples while the stack runs: resident memory of every service
+/// (every 10 s; the soak's figures) and the domain's iceoryx2 files once the stack is up.
+struct Probes {
+    domain: String,
+    next_sample_s: f64,
+    samples: Vec<serde_json::Value>,
+    /// The domain's files 5 s after the first ground truth (the stack is up).
+    running_start: Option<Vec<crate::checks::IpcFile>>,
+}
+
+impl Probes {
+    const PERIOD_S: f64 = 10.0;
+
+    fn new(domain: &str) -> Self {
+        Self { domain: domain.into(), next_sample_s: Self::PERIOD_S, samples: Vec::new(), running_start: None }
+    }
+
+    fn poll(&mut self, rec: &Record, procs: &[Supervised]) {
+        let Some(t) = rec.truth.last().map(|t| rec.secs(t.header.stamp_ns)) else { return };
+        if self.running_start.is_none() && t >= 5.0 {
+            self.running_start = Some(crate::checks::ipc_files(&self.domain));
+        }
+        if t >= self.next_sample_s {
+            self.next_sample_s += Self::PERIOD_S;
+            let rss: std::collections::BTreeMap<_, _> = resources(procs).into_iter().map(|(n, _, r)| (n, r)).collect();
+            self.samples.push(json!({"t_s": t, "rss_mb": rss}));
+        }
+    }
+}
+
 /// `--fast`: the in-process pipeline on simulated time ([`crate::fast`]), same report.
-fn run_fast(args: &RunArgs, sc: &Scenario, out: &Path) -> Result<i32, Box<dyn std::error::Error>> {
+fn run_fast(args: &RunArgs, sc: &Scenario, out: &Path) -> Result<Executed, Box<dyn std::error::Error>> {
     let cfg = match crate::fast::Configs::for_scenario(sc) {
         Ok(c) => c,
         Err(e) => {
             eprintln!("safenav: {e}");
-            return Ok(exit::CONFIG);
+            return Ok(Executed { code: exit::CONFIG, report: None, record: None, out: out.to_path_buf() });
         }
     };
     let limit = args.timeout.unwrap_or(sc.duration_s);
@@ -253,8 +344,9 @@ fn run_fast(args: &RunArgs, sc: &Scenario, out: &Path) -> Result<i32, Box<dyn st
     report["recording"] =
         crate::recording::for_report(crate::recording::write_record(&rec, &recording), &recording, &rec);
     report["plots"] = crate::plots::for_report(sc, &rec, out);
-    write_report(args.json, out, &report)?;
-    Ok(if outcome.reached { exit::OK } else { exit::FAILURE })
+    write_report(out, &report)?;
+    let code = if outcome.reached { exit::OK } else { exit::FAILURE };
+    Ok(Executed { code, report: Some(report), record: Some(rec), out: out.to_path_buf() })
 }
 
 struct Configs {
@@ -319,6 +411,7 @@ fn supervise(
     rec: &mut Record,
     tape: &mut crate::recording::Tape,
     faults: &mut Faults,
+    probes: &mut Probes,
 ) -> Result<Outcome, Box<dyn std::error::Error>> {
     let truth = ipc.subscriber::<GroundTruth>()?;
     let states = ipc.subscriber::<StateEstimate>()?;
@@ -363,6 +456,7 @@ fn supervise(
             }
         }
         faults.inject(rec, procs);
+        probes.poll(rec, procs);
         let elapsed = start.elapsed().as_secs_f64();
         let here = rec.truth.last();
         let at_goal = here.is_some_and(|t| {
@@ -399,19 +493,27 @@ struct Faults {
     list: Vec<crate::inject::Injection>,
     /// CLOCK_MONOTONIC ns at which each fault started, once it did.
     fired_ns: Vec<Option<u64>>,
-    /// A stopped process has been continued.
+    /// A stopped process has been continued, a stress ended.
     continued: Vec<bool>,
     /// CLOCK_MONOTONIC ns of the simulator's time 0, from its first ground truth.
     sim_epoch_ns: Option<u64>,
+    /// The CPU hogs of a `stress:cpu` fault while one runs.
+    hogs: Option<crate::inject::Hogs>,
 }
 
 impl Faults {
+    /// A process fault or a stress waits up to this long past its time for the robot to be
+    /// moving: hitting a stack that is already stopped (a debug build's missed deadlines)
+    /// would prove nothing. Device faults run on the simulator's own schedule.
+    const ARM_SLACK_S: f64 = 3.0;
+
     fn new(list: &[crate::inject::Injection]) -> Self {
         Self {
             list: list.to_vec(),
             fired_ns: vec![None; list.len()],
             continued: vec![false; list.len()],
             sim_epoch_ns: None,
+            hogs: None,
         }
     }
 
@@ -437,7 +539,10 @@ impl Faults {
         self.sim_epoch_ns = Some(epoch);
         let now = ipc_types::now_ns();
         let sim_s = now.saturating_sub(epoch) as f64 / 1e9;
-        for (i, f) in self.list.iter().enumerate() {
+        let moving = rec.applied.last().is_some_and(|a| a.v_mps != 0.0 || a.omega_radps != 0.0)
+            && rec.safety.last().is_some_and(|s| s.mode == SafetyMode::Run.code());
+        for i in 0..self.list.len() {
+            let f = &self.list[i];
             if f.is_device_fault() {
                 // The simulator's device does it on its own clock.
                 if self.fired_ns[i].is_none() && sim_s >= f.at_s {
@@ -445,16 +550,38 @@ impl Faults {
                 }
                 continue;
             }
-            if self.fired_ns[i].is_none() && sim_s >= f.at_s {
-                let sig = if f.kind == "kill" { libc::SIGKILL } else { libc::SIGSTOP };
-                if Self::signal(procs, &f.target, sig) {
+            let due = sim_s >= f.at_s && (moving || sim_s >= f.at_s + Self::ARM_SLACK_S);
+            if self.fired_ns[i].is_none() && due {
+                let fired = if f.kind == "stress" {
+                    self.hogs = Some(crate::inject::Hogs::start());
+                    true
+                } else if f.is_process_fault() {
+                    let sig = if f.kind == "kill" { libc::SIGKILL } else { libc::SIGSTOP };
+                    Self::signal(procs, &f.target, sig)
+                } else {
+                    false
+                };
+                if fired {
                     tracing::warn!(kind = %f.kind, target = %f.target, at_s = sim_s, "fault injected");
                     self.fired_ns[i] = Some(now);
                 }
             }
-            if f.kind == "stop" && self.fired_ns[i].is_some() && !self.continued[i] && sim_s >= f.end_s() {
+            let Some(fired) = self.fired_ns[i] else { continue };
+            let over = now >= fired + (f.duration_s * 1e9) as u64;
+            if f.kind == "stop" && !self.continued[i] && over {
                 self.continued[i] = Self::signal(procs, &f.target, libc::SIGCONT);
             }
+            if f.kind == "stress" && !self.continued[i] && over {
+                self.continued[i] = true;
+                self.end_stress();
+            }
+        }
+    }
+
+    /// The hogs end with the run at the latest.
+    fn end_stress(&mut self) {
+        if let Some(h) = self.hogs.take() {
+            tracing::info!(threads = h.threads(), "stress over");
         }
     }
 
@@ -466,7 +593,11 @@ impl Faults {
             .map(|(f, fired)| match fired {
                 Some(at) => {
                     let end = at + (f.duration_s * 1e9) as u64;
-                    crate::inject::outcome(f, *at, end, rec)
+                    let mut v = crate::inject::outcome(f, *at, end, rec);
+                    if f.kind == "stress" {
+                        v["stress"] = crate::checks::stress_window(rec, *at, end);
+                    }
+                    v
                 }
                 None => json!({"kind": f.kind, "target": f.target, "at_s": f.at_s, "injected": false,
                                "why": "the run ended before its time"}),
