@@ -276,7 +276,9 @@ pub struct Context {
 
 /// The verdict on one fault from its outcome (report.json `faults[i]`).
 pub fn classify(inj: &Injection, o: &Value, ctx: &Context) -> FaultResult {
-    let ms = |k: &str| o[k].as_f64();
+    let fired = o["fired_at_s"].as_f64().unwrap_or(inj.at_s);
+    // What happened only after the next fault came is that fault's, not this one's.
+    let ms = |k: &str| o[k].as_f64().filter(|t| k == "resumed_after_ms" || fired + t / 1e3 <= ctx.back_by_s);
     // A killed or hung base publishes nothing: its zero is the motor controller's own
     // timeout, seen as the wheels standing.
     let stopped = match (ms("stopped_after_ms"), ms("wheels_stopped_after_ms")) {
@@ -284,10 +286,23 @@ pub fn classify(inj: &Injection, o: &Value, ctx: &Context) -> FaultResult {
         (a, w) if inj.target == "base" => a.or(w),
         (a, _) => a,
     };
-    let fired = o["fired_at_s"].as_f64().unwrap_or(inj.at_s);
     let resumed = ms("resumed_after_ms");
     let back = resumed.is_some_and(|r| fired + r / 1e3 <= ctx.back_by_s);
-    let detected = ms("detected_after_ms");
+    // The watchdog does not watch the base (its verdicts go to the base; with the base gone
+    // they reach nothing): the motor controller's own command timeout notices a dead or
+    // hung base, and that is its stop.
+    // Likewise the watchdog cannot report its own death: the base's timeout on its
+    // verdicts notices it (zero applied, gate `WatchdogSilent`), before the restarted
+    // watchdog's first verdict.
+    let first = |a: Option<f64>, b: Option<f64>| match (a, b) {
+        (Some(a), Some(b)) => Some(a.min(b)),
+        (a, b) => a.or(b),
+    };
+    let detected = match inj.target.as_str() {
+        "base" => first(ms("detected_after_ms"), ms("wheels_stopped_after_ms")),
+        "watchdog" => first(ms("detected_after_ms"), stopped),
+        _ => ms("detected_after_ms"),
+    };
     let status = if o["injected"] == false {
         Status::Untested("not injected (the run ended first)".into())
     } else if ctx.collisions > 0 {
@@ -567,9 +582,10 @@ pub fn markdown(results: &[RunResult], wall_s: f64) -> String {
         all.iter().filter(|f| matches!(f.status, Status::Untested(_))).count(),
         lost
     );
-    s += "Times from the fault: detection = first verdict other than run; stop = first zero motion applied \
-          (a dead or hung base: the wheels standing, the motor controller's timeout); resumed = first motion \
-          after the fault was over.\n\n";
+    s += "Times from the fault: detection = first verdict other than run (a dead or hung watchdog: the base's \
+          timeout on its verdicts; a dead or hung base: the motor controller's command timeout, the watchdog does \
+          not watch the base); stop = first zero motion applied \
+          (a dead or hung base: the wheels standing); resumed = first motion after the fault was over.\n\n";
     if !all.is_empty() {
         s += &table_markdown(&rows(&all));
     }
@@ -959,11 +975,14 @@ mod tests {
         assert!(matches!(c(&still, &ctx()), Status::Untested(_)));
         assert!(matches!(c(&json!({"injected": false}), &ctx()), Status::Untested(_)));
         // A dead base publishes no zero: the wheels standing (motor timeout) is its stop.
+        // The watchdog does not watch the base: the motor timeout notices it too.
         let base = injection("kill", "base", 10.0, 0.0);
-        let mut o = outcome(Some(300.0), None, Some(1_000.0));
+        let mut o = outcome(None, None, Some(1_000.0));
         o["wheels_stopped_after_ms"] = json!(240.0);
         let r = classify(&base, &o, &ctx());
-        assert_eq!((r.status, r.stopped_ms), (Status::Survived, Some(240.0)));
+        assert_eq!((r.status, r.detected_ms, r.stopped_ms), (Status::Survived, Some(240.0), Some(240.0)));
+        o["wheels_stopped_after_ms"] = json!(null);
+        assert!(matches!(classify(&base, &o, &ctx()).status, Status::Lost(_)), "the wheels never stood");
     }
 
     #[test]
@@ -975,6 +994,11 @@ mod tests {
         assert!(matches!(classify(&drop, &nothing, &gap(300.0)).status, Status::Lost(w) if w.contains("300")));
         let corrupt = injection("corrupt", "bno055", 10.0, 1.0);
         assert_eq!(classify(&corrupt, &nothing, &gap(300.0)).status, Status::Undetected);
+        // A stop only after the next fault (at 15 s) is the next fault's.
+        let late = outcome(Some(5_100.0), Some(5_100.0), Some(6_300.0));
+        let r = classify(&corrupt, &late, &gap(5.0));
+        assert_eq!((r.status, r.detected_ms), (Status::Undetected, None));
+        assert_eq!(classify(&drop, &late, &gap(40.0)).status, Status::RiddenOut);
         assert!(matches!(classify(&corrupt, &nothing, &Context { collisions: 2, ..gap(5.0) }).status, Status::Lost(_)));
     }
 
