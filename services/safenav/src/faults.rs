@@ -323,7 +323,8 @@ pub fn classify(inj: &Injection, o: &Value, ctx: &Context) -> FaultResult {
         }
     } else if detected.is_none() && inj.is_device_fault() {
         match ctx.gap_ms {
-            _ if inj.kind == "corrupt" => Status::Undetected,
+            // BNO055 UART frames carry no checksum: corrupted samples pass as data.
+            _ if inj.kind == "corrupt" && inj.target == "bno055" => Status::Undetected,
             Some((gap, limit)) if gap <= limit => Status::RiddenOut,
             Some((gap, limit)) => Status::Lost(format!("data missing {gap:.0} ms (limit {limit:.0}), no stop")),
             None => Status::Lost("not detected".into()),
@@ -347,7 +348,8 @@ pub fn classify(inj: &Injection, o: &Value, ctx: &Context) -> FaultResult {
         status,
         detected_ms: detected,
         stopped_ms: stopped,
-        resumed_ms: resumed,
+        // Moving again counts from this fault's stop; without one it is a later fault's.
+        resumed_ms: resumed.filter(|_| stopped.is_some()),
         max_gap_ms: ctx.gap_ms.map(|g| g.0),
     }
 }
@@ -515,7 +517,7 @@ pub fn rows(results: &[FaultResult]) -> Vec<Row> {
             }
             let undetected = count(|s| *s == Status::Undetected);
             if undetected > 0 {
-                notes.push(format!("{undetected} undetected (no checksum; not lost: run safe)"));
+                notes.push(format!("{undetected} undetected (no checksum on its frames; not lost: run safe)"));
             }
             for r in &all {
                 match &r.status {
@@ -998,7 +1000,12 @@ mod tests {
         let late = outcome(Some(5_100.0), Some(5_100.0), Some(6_300.0));
         let r = classify(&corrupt, &late, &gap(5.0));
         assert_eq!((r.status, r.detected_ms), (Status::Undetected, None));
-        assert_eq!(classify(&drop, &late, &gap(40.0)).status, Status::RiddenOut);
+        let r = classify(&drop, &late, &gap(40.0));
+        assert_eq!((r.status, r.resumed_ms), (Status::RiddenOut, None), "no stop of its own, no resumption");
+        // A LiDAR frame has a checksum: corrupted frames are dropped, so the gap decides.
+        let lidar = injection("corrupt", "rplidar", 10.0, 1.0);
+        assert_eq!(classify(&lidar, &nothing, &gap(40.0)).status, Status::RiddenOut);
+        assert!(matches!(classify(&lidar, &nothing, &gap(900.0)).status, Status::Lost(_)));
         assert!(matches!(classify(&corrupt, &nothing, &Context { collisions: 2, ..gap(5.0) }).status, Status::Lost(_)));
     }
 
