@@ -94,21 +94,29 @@ macro_rules! scenario_tests {
 
 scenario_tests! {
     straight => "straight";
-    experiment => "experiment";
+    experiment => "experiment" with papers_goals;
     blind_spot_worker => "blind-spot-worker";
     varying_speeds => "varying-speeds";
     person_from_behind => "person-from-behind";
     blocked_corridor => "blocked-corridor" with blocked_then_resumed;
-    #[ignore = "stack: 0.5 m boxes are tracked as circles fitted to their visible faces (corners \
-                0.10 m outside), so the robot passes corners at 0.30-0.37 m, halts 6-28 times \
-                though a path exists and, in the fast run at seed 1, never reaches the goal \
-                (see the scenario file)"]
     three_cubes => "three-cubes";
-    #[ignore = "stack: the worker is only tracked by the radar in the blind sector, and range-only \
-                updates let the track slide along its range circle until it is dropped; the robot \
-                drives on to 0.41 m from the worker and then stays halted for good (inside d_safe, \
-                the planner reports no passable side and nothing moves it out)"]
     blind_spot_detour => "blind-spot-detour";
+}
+
+/// experiment (the issue's goals for the paper's Fig. 10 run): d_safe held, and the path
+/// RMSE within 1.15 × the least any path keeping d_safe could have.
+fn papers_goals(r: &Run) {
+    let report = crate::run::build_report(&r.sc, &r.rec, &r.outcome, &Default::default(), &[]);
+    let rmse = report["path_error_m"]["rmse"].as_f64().expect("path error");
+    let floor = report["path_error_floor_m"]["rmse"].as_f64().expect("floor");
+    println!(
+        "experiment: path RMSE {rmse:.3} m, floor {floor:.3} m ({:.2}x), clearance {:.3} m, halts {}",
+        rmse / floor,
+        r.clearance_m,
+        r.halts
+    );
+    assert!(r.clearance_m >= 0.5, "experiment: clearance {:.3} m < d_safe", r.clearance_m);
+    assert!(rmse <= 1.15 * floor, "experiment: path RMSE {rmse:.3} m > 1.15 x floor {floor:.3} m");
 }
 
 /// blocked-corridor: halted while the person blocks the corridor, never past them before
