@@ -444,9 +444,19 @@ impl Tracker {
                 .iter()
                 .enumerate()
                 .filter(|(j, _)| !used[*j])
-                .map(|(j, d)| {
-                    let y = Vector2::new(d.center[0] - t.x[0], d.center[1] - t.x[1]);
-                    (j, (y.transpose() * s_inv * y)[0])
+                .map(|(j, d)| match &d.partial {
+                    // A partly hidden cluster's centre is a guess; whether its returns lie on
+                    // the track's circle says if it is the same object (RMS distance to the
+                    // circle, in units of 5 cm: gated at 15 cm).
+                    Some(view) if t.confirmed() && 2.0 * t.radius <= PARTIAL_POST_WIDTH_M => {
+                        let ms = view.points.iter().map(|p| (dist(*p, t.center()) - t.radius).powi(2)).sum::<f64>()
+                            / view.points.len().max(1) as f64;
+                        (j, ms / 0.05f64.powi(2))
+                    }
+                    _ => {
+                        let y = Vector2::new(d.center[0] - t.x[0], d.center[1] - t.x[1]);
+                        (j, (y.transpose() * s_inv * y)[0])
+                    }
                 })
                 .filter(|(_, m)| *m < self.cfg.gate_2d)
                 .min_by(|a, b| a.1.total_cmp(&b.1));
