@@ -299,7 +299,9 @@ pub fn classify(inj: &Injection, o: &Value, ctx: &Context) -> FaultResult {
         (a, b) => a.or(b),
     };
     let detected = match inj.target.as_str() {
-        "base" => first(ms("detected_after_ms"), ms("wheels_stopped_after_ms")),
+        // A base restarted before the motor controller's timeout ran out applies zero on
+        // its first verdict: the supervisor noticed the death, and that zero is the stop.
+        "base" => first(first(ms("detected_after_ms"), ms("wheels_stopped_after_ms")), stopped),
         "watchdog" => first(ms("detected_after_ms"), stopped),
         _ => ms("detected_after_ms"),
     };
@@ -985,6 +987,12 @@ mod tests {
         assert_eq!((r.status, r.detected_ms, r.stopped_ms), (Status::Survived, Some(240.0), Some(240.0)));
         o["wheels_stopped_after_ms"] = json!(null);
         assert!(matches!(classify(&base, &o, &ctx()).status, Status::Lost(_)), "the wheels never stood");
+        // Restarted (258 ms) before the wheels stood: its first zero is the stop (measured in
+        // a short matrix run, where this was counted lost as 'not detected').
+        let mut o = outcome(None, Some(258.0), Some(284.0));
+        o["wheels_stopped_after_ms"] = json!(4_300.0);
+        let r = classify(&base, &o, &ctx());
+        assert_eq!((r.status, r.detected_ms, r.stopped_ms), (Status::Survived, Some(258.0), Some(258.0)));
     }
 
     #[test]
