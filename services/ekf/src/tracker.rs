@@ -357,6 +357,14 @@ pub fn detect_moving(
         .collect()
 }
 
+/// Whether the LiDAR cannot see `p` from `robot`: in the blanked sector widened by `margin`
+/// (rad) on both sides, or beyond its range.
+fn out_of_view(p: [f64; 2], robot: &Pose2D, coverage: &Coverage, margin: f64) -> bool {
+    let (dx, dy) = (p[0] - robot.x, p[1] - robot.y);
+    in_sector(dy.atan2(dx) - robot.yaw, coverage.blind_start - margin, coverage.blind_width + 2.0 * margin)
+        || dx.hypot(dy) > coverage.lidar_max_m
+}
+
 /// A point of structure (a wall) the LiDAR saw.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StructurePoint {
@@ -591,8 +599,7 @@ impl Tracker {
         // bearing pseudo-measurement, σ 0.08 rad), where the person must at least be.
         let (dx, dy) = (t.x[0] - sensor.x, t.x[1] - sensor.y);
         let r2 = (dx * dx + dy * dy).max(1e-6);
-        let bearing =
-            (dy.atan2(dx) - sensor.yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+        let bearing = crate::filter::wrap(dy.atan2(dx) - sensor.yaw);
         let edge = fov / 2.0 - 0.03;
         if bearing.abs() > edge {
             let h = Vector4::new(-dy / r2, dx / r2, 0.0, 0.0);
@@ -634,27 +641,20 @@ impl Tracker {
             if !t.confirmed() {
                 return age <= cfg.tentative_s;
             }
-            let (dx, dy) = (t.x[0] - robot.x, t.x[1] - robot.y);
-            let dist = dx.hypot(dy);
-            let bearing = dy.atan2(dx) - robot.yaw;
             // Not seeing it is evidence of absence only if all of it would be in view: its
             // disc, grown by 2σ of its position, clear of the blanked sector's edges.
+            let d = dist(t.center(), [robot.x, robot.y]);
             let sigma = t.p[(0, 0)].max(t.p[(1, 1)]).max(0.0).sqrt();
-            let margin = ((t.radius + 2.0 * sigma) / dist.max(1e-6)).min(1.0).asin();
-            let hidden = in_sector(bearing, coverage.blind_start - margin, coverage.blind_width + 2.0 * margin)
-                || dist > coverage.lidar_max_m;
+            let margin = ((t.radius + 2.0 * sigma) / d.max(1e-6)).min(1.0).asin();
+            let hidden = out_of_view(t.center(), robot, coverage, margin);
             age <= if hidden { cfg.blind_coast_s } else { cfg.coast_s }
         });
         let margin = 5f64.to_radians();
         self.structure.retain(|s| {
-            let (dx, dy) = (s.p[0] - robot.x, s.p[1] - robot.y);
-            let d = dx.hypot(dy);
-            if d > cfg.structure_range_m {
+            if dist(s.p, [robot.x, robot.y]) > cfg.structure_range_m {
                 return false;
             }
-            let bearing = dy.atan2(dx) - robot.yaw;
-            let hidden = in_sector(bearing, coverage.blind_start - margin, coverage.blind_width + 2.0 * margin)
-                || d > coverage.lidar_max_m;
+            let hidden = out_of_view(s.p, robot, coverage, margin);
             now - s.seen_s <= if hidden { cfg.structure_memory_s } else { cfg.coast_s }
         });
     }
