@@ -291,6 +291,9 @@ impl Driver {
         for attempt in 0..=self.cfg.retries {
             if attempt > 0 {
                 self.rt.stats.counters[1] += 1;
+                // The last answer came late or torn: let it finish arriving, or clearing the
+                // input mid-answer leaves its tail to be read as the next answer's start.
+                wait_for_quiet_line(port)?;
             }
             // A late answer (e.g. to a frame sent before a reset) must not be taken for this one.
             let _ = port.clear(serialport::ClearBuffer::Input);
@@ -306,6 +309,25 @@ impl Driver {
         }
         Err(last.unwrap_or(LinkError::NoAnswer(what, self.cfg.retries + 1)))
     }
+}
+
+/// Reads and drops bytes until none arrived for [`QUIET`] (an answer of the longest burst
+/// takes 4 ms at 115200 Bd), giving up after [`QUIET_MAX`] of chatter.
+fn wait_for_quiet_line(port: &mut dyn SerialPort) -> Result<(), LinkError> {
+    const QUIET: Duration = Duration::from_millis(10);
+    const QUIET_MAX: Duration = Duration::from_millis(100);
+    let start = Instant::now();
+    let mut last_byte = start;
+    let mut chunk = [0u8; 64];
+    while last_byte.elapsed() < QUIET && start.elapsed() < QUIET_MAX {
+        match port.read(&mut chunk) {
+            Ok(n) if n > 0 => last_byte = Instant::now(),
+            Ok(_) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+            Err(e) => return Err(LinkError::Io(e)),
+        }
+    }
+    Ok(())
 }
 
 enum ReadError {
