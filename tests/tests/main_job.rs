@@ -26,7 +26,10 @@ fn a_run_survives_injected_faults_and_replays() {
     // loaded CI machine a debug stack is stopped some 50 times, each stop and start costs the
     // dead-reckoned position a few mm (no absolute position fix yet), and the robot parked
     // at its estimated goal just over 0.1 m short of the true one (position error 0.066 m
-    // mean). The position error bound below is unchanged.
+    // mean). The position error bound below is unchanged. (Two causes of that drift are
+    // gone: a zero-velocity update on the IMU sample that sees a start, 4.5 cm per start, and
+    // no prediction across an IMU gap of 1 s or more, which CI's load produced: replayed
+    // position error 0.14 and 0.20 m. The same loaded run now measures 0.018 / 0.007 m.)
     let text = text.replace("duration_s = 60.0", "duration_s = 150.0");
     assert!(text.contains("[goal]\n"), "straight.toml has a [goal] table");
     std::fs::write(&scenario, text.replacen("[goal]\n", "[goal]\ntolerance_m = 0.2\n", 1)).unwrap();
@@ -66,6 +69,7 @@ fn a_run_survives_injected_faults_and_replays() {
     let agreement = &again["agreement_with_the_run"];
     assert!(agreement["commands"].as_u64().unwrap() > 100, "{agreement}");
     let replayed = again["estimation"]["position_error_m"]["mean"].as_f64().unwrap();
+    eprintln!("position error: run {pos:.4} m, replay {replayed:.4} m");
     assert!(replayed < 0.10, "replayed position error {replayed} m");
 }
 

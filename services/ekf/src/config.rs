@@ -39,6 +39,12 @@ pub struct EkfConfig {
     /// the wheels through this first-order lag, so the filter compares its speed with the
     /// lagged command, not with the step (0 = immediate).
     pub actuator_lag_s: f64,
+    /// How long ago the IMU's rates (gyro, accelerometer) describe the robot, at most (ms):
+    /// they are means over the sample period (the emulated BNO055's 10 ms) or low-pass
+    /// filtered (a real one's 32 Hz gyro filter), so they lag the heading, which is
+    /// instantaneous. The rates update the filter at their sample's stamp minus this, or
+    /// half the time since the previous sample if that is less.
+    pub imu_rate_delay_ms: f64,
     pub filter: FilterNoise,
     pub tracker: TrackerConfig,
 }
@@ -56,6 +62,7 @@ impl Default for EkfConfig {
             radar_max_age_ms: 500,
             zupt_after_s: 0.3,
             actuator_lag_s: 0.05,
+            imu_rate_delay_ms: 5.0,
             filter: FilterNoise::default(),
             tracker: TrackerConfig::default(),
         }
@@ -71,6 +78,9 @@ impl Config for EkfConfig {
         if !(self.actuator_lag_s >= 0.0 && self.actuator_lag_s < 2.0) {
             return Err(Invalid::new("actuator_lag_s", "must be 0..2 s"));
         }
+        if !(self.imu_rate_delay_ms >= 0.0 && self.imu_rate_delay_ms <= 50.0) {
+            return Err(Invalid::new("imu_rate_delay_ms", "must be 0..=50 ms"));
+        }
         positive("filter.accel_mps2", self.filter.accel_mps2)?;
         positive("filter.gyro_radps", self.filter.gyro_radps)?;
         positive("filter.yaw_rad", self.filter.yaw_rad)?;
@@ -85,6 +95,7 @@ impl Config for EkfConfig {
         positive("tracker.structure_spacing_m", self.tracker.structure_spacing_m)?;
         non_negative("tracker.structure_range_m", self.tracker.structure_range_m)?;
         non_negative("tracker.structure_memory_s", self.tracker.structure_memory_s)?;
+        positive("tracker.birth_range_m", self.tracker.birth_range_m)?;
         if self.tracker.min_cluster_points == 0 {
             return Err(Invalid::new("tracker.min_cluster_points", "must be at least 1"));
         }

@@ -7,7 +7,7 @@ use crate::baseline::ImuDeadReckoning;
 use crate::config::{EkfConfig, RobotStateSource};
 use crate::filter::{A, BAX, BAY, BG, PX, PY, RobotFilter, TH, V, W, wrap, yaw_of};
 use crate::resume::Snapshot;
-use crate::tracker::{Coverage, Tracker, detect_moving};
+use crate::tracker::{Coverage, Surfaces, Tracker, detect_moving};
 use ipc_types::{
     AppliedMotion, ImuSample, LidarScan, MAX_TRACKS, ObstacleTrack, Pose2D, RadarDetections, SensorKind, StateEstimate,
     stale,
@@ -16,7 +16,6 @@ use std::collections::VecDeque;
 
 /// What the estimator knows besides the filters.
 struct Inputs {
-    last_imu: Option<ImuSample>,
     imu_ns: u64,
     lidar_ns: u64,
     radar_ns: u64,
@@ -36,6 +35,10 @@ struct Inputs {
     command: Option<LaggedCommand>,
     /// The robot's recent poses (IMU rate), to place each LiDAR return at its own time.
     poses: VecDeque<(u64, Pose2D)>,
+    /// The time the robot filter describes (0: no input yet). Every IMU sample and every
+    /// applied command moves it forward, so the position keeps integrating the speed when
+    /// the IMU pauses (a resynchronising link) while the base still reports its motion.
+    filter_ns: u64,
 }
 
 /// The applied (v, ω) seen through the base's first-order wheel-speed lag.
@@ -44,6 +47,24 @@ struct LaggedCommand {
     target: [f64; 2],
     value: [f64; 2],
     at_ns: u64,
+}
+
+/// The longest step of one prediction, and the longest gap predicted across: beyond it no
+/// input at all arrived (the base stops its own wheels soon after its last command),
+/// and extrapolating the last speed would move the estimate where the robot is not.
+const PREDICT_STEP_NS: u64 = 20_000_000;
+const PREDICT_MAX_NS: u64 = 1_000_000_000;
+
+/// `f` predicted `dt_ns` ahead in steps of at most [`PREDICT_STEP_NS`].
+fn predicted(f: &RobotFilter, dt_ns: u64) -> RobotFilter {
+    let mut f = f.clone();
+    let mut left = dt_ns.min(PREDICT_MAX_NS);
+    while left > 0 {
+        let step = left.min(PREDICT_STEP_NS);
+        f.predict(step as f64 / 1e9);
+        left -= step;
+    }
+    f
 }
 
 /// How far back the pose history reaches: more than one LiDAR revolution.
@@ -68,8 +89,8 @@ pub struct Estimator {
     pub resets: u64,
     /// The paper's IMU-only integration, run when `robot_state = "imu_only"`.
     pub baseline: ImuDeadReckoning,
-    /// Reused buffer for a scan's structure points.
-    structure_scratch: Vec<[f64; 2]>,
+    /// Reused buffer for a scan's surfaces.
+    structure_scratch: Surfaces,
 }
 
 impl Estimator {
@@ -80,7 +101,6 @@ impl Estimator {
             filter: RobotFilter::new(x, y, yaw.to_radians(), cfg.filter.clone()),
             tracker: Tracker::new(cfg.tracker.clone()),
             inputs: Inputs {
-                last_imu: None,
                 imu_ns: 0,
                 lidar_ns: 0,
                 radar_ns: 0,
@@ -91,11 +111,12 @@ impl Estimator {
                 zero_since_ns: None,
                 command: None,
                 poses: VecDeque::new(),
+                filter_ns: 0,
             },
             epoch_ns,
             resets: 0,
             baseline: ImuDeadReckoning::new([x, y]),
-            structure_scratch: Vec::new(),
+            structure_scratch: Surfaces::default(),
             cfg,
         }
     }
@@ -158,12 +179,14 @@ impl Estimator {
         if self.cfg.robot_state == RobotStateSource::ImuOnly {
             self.baseline.push(s, self.cfg.start[2].to_radians());
         }
-        if let Some(prev) = &self.inputs.last_imu {
-            let dt = t.saturating_sub(prev.header.source_stamp_ns) as f64 / 1e9;
-            self.filter.predict(dt);
-        }
+        // The rates describe the robot a little before the stamp (see imu_rate_delay_ms).
+        let delay = (self.cfg.imu_rate_delay_ms * 1e6) as u64;
+        let half_period = if self.inputs.imu_ns > 0 { t.saturating_sub(self.inputs.imu_ns) / 2 } else { 0 };
+        self.propagate_to(t.saturating_sub(delay.min(half_period)));
+        let at_rest = self.filter.imu_at_rest(s.gyro_radps[2], s.linear_accel_mps2[0], s.linear_accel_mps2[1]);
         self.filter.update_gyro(s.gyro_radps[2]);
         self.filter.update_accel(s.linear_accel_mps2[0], s.linear_accel_mps2[1]);
+        self.propagate_to(t);
         let heading = yaw_of(&s.orientation_wxyz);
         if !self.inputs.moved {
             let o = self.cfg.start[2].to_radians() - heading;
@@ -175,16 +198,12 @@ impl Estimator {
         self.filter.update_yaw(heading + offset);
         if let Some(since) = self.inputs.zero_since_ns
             && t.saturating_sub(since) as f64 / 1e9 > self.cfg.zupt_after_s
+            && at_rest
         {
             self.filter.zero_velocity();
         }
-        self.inputs.last_imu = Some(*s);
         self.inputs.imu_ns = t;
-        let pose = self.pose();
-        self.inputs.poses.push_back((t, pose));
-        while self.inputs.poses.front().is_some_and(|(at, _)| t.saturating_sub(*at) > POSE_HISTORY_NS) {
-            self.inputs.poses.pop_front();
-        }
+        self.remember_pose(t);
         if !self.filter.healthy() {
             tracing::error!("robot filter lost positive definiteness: reset");
             let pose = self.pose();
@@ -193,8 +212,31 @@ impl Estimator {
         }
     }
 
+    /// Predicts the robot filter forward to `t` (inputs a little older than the filter's
+    /// time are taken as of now: one IMU period at most, between two processes' clocks).
+    fn propagate_to(&mut self, t: u64) {
+        let from = self.inputs.filter_ns;
+        self.inputs.filter_ns = t.max(from);
+        if from == 0 || t <= from {
+            return;
+        }
+        self.filter = predicted(&self.filter, t - from);
+    }
+
+    fn remember_pose(&mut self, t: u64) {
+        let pose = self.pose();
+        if self.inputs.poses.back().is_some_and(|(at, _)| *at >= t) {
+            return;
+        }
+        self.inputs.poses.push_back((t, pose));
+        while self.inputs.poses.front().is_some_and(|(at, _)| t.saturating_sub(*at) > POSE_HISTORY_NS) {
+            self.inputs.poses.pop_front();
+        }
+    }
+
     pub fn on_applied(&mut self, a: &AppliedMotion) {
         let t = a.header.stamp_ns;
+        self.propagate_to(t);
         let applied = [a.v_mps, a.omega_radps];
         let c = self.inputs.command.get_or_insert(LaggedCommand { target: applied, value: applied, at_ns: t });
         // What the wheels do now: the previous target, followed since the last message.
@@ -208,6 +250,7 @@ impl Estimator {
         c.target = applied;
         let [v, w] = c.value;
         self.filter.update_command(v, w);
+        self.remember_pose(t);
         if a.v_mps == 0.0 && a.omega_radps == 0.0 {
             self.inputs.zero_since_ns.get_or_insert(a.header.stamp_ns);
         } else {
@@ -279,14 +322,14 @@ impl Estimator {
         flags
     }
 
-    /// The robot filter predicted from its last IMU sample to `now`, so that an estimate
-    /// describes the robot at its own stamp (up to one IMU period later).
+    /// The robot filter predicted from its last input to `now`, so that an estimate
+    /// describes the robot at its own stamp.
     fn filter_at(&self, now: u64) -> RobotFilter {
-        let mut f = self.filter.clone();
-        if self.inputs.imu_ns > 0 && now > self.inputs.imu_ns {
-            f.predict((now - self.inputs.imu_ns) as f64 / 1e9);
+        match self.inputs.filter_ns {
+            0 => self.filter.clone(),
+            from if now > from => predicted(&self.filter, now - from),
+            _ => self.filter.clone(),
         }
-        f
     }
 
     pub fn fill(&self, m: &mut StateEstimate, now: u64) {
@@ -391,11 +434,12 @@ mod tests {
 
     /// A robot standing for 1 s, then commanded straight along +x at 0.15 m/s, with an IMU
     /// whose accelerometer is biased by `bias` (m/s²) forward; truth at the end: x.
+    /// `corrupt` may change sample k, or drop it (false).
     fn drive(
         cfg: EkfConfig,
         bias: f64,
         seconds: u64,
-        mut corrupt: impl FnMut(u64, &mut ImuSample),
+        mut corrupt: impl FnMut(u64, &mut ImuSample) -> bool,
     ) -> (Estimator, f64) {
         let mut est = Estimator::new(cfg, EPOCH);
         let (mut x, mut v) = (0.0, 0.0);
@@ -410,8 +454,9 @@ mod tests {
             let mut s = ImuSample { orientation_wxyz: [1.0, 0.0, 0.0, 0.0], ..ImuSample::default() };
             s.header.source_stamp_ns = t;
             s.linear_accel_mps2 = [a + bias, 0.0, 0.0];
-            corrupt(k, &mut s);
-            est.on_imu(&s);
+            if corrupt(k, &mut s) {
+                est.on_imu(&s);
+            }
             if k % 2 == 0 {
                 let mut m = AppliedMotion { v_mps: command, ..AppliedMotion::default() };
                 m.header.stamp_ns = t;
@@ -430,7 +475,7 @@ mod tests {
     #[test]
     fn the_filter_beats_the_papers_imu_only_integration_on_a_biased_imu() {
         let end = EPOCH + 3000 * 10 * MS;
-        let (fused, x) = drive(EkfConfig::default(), 0.01, 30, |_, _| {});
+        let (fused, x) = drive(EkfConfig::default(), 0.01, 30, |_, _| true);
         let m = estimate(&fused, end);
         assert!(
             (m.pose.x - x).abs() < 0.05 && m.pose.y.abs() < 0.01,
@@ -440,7 +485,7 @@ mod tests {
         );
         assert!((m.speed_mps - 0.15).abs() < 0.005, "speed {}", m.speed_mps);
         let imu_only = EkfConfig { robot_state: RobotStateSource::ImuOnly, ..EkfConfig::default() };
-        let (baseline, _) = drive(imu_only, 0.01, 30, |_, _| {});
+        let (baseline, _) = drive(imu_only, 0.01, 30, |_, _| true);
         let b = estimate(&baseline, end);
         // ½ · 0.01 m/s² · (30 s)² = 4.5 m of drift.
         assert!((b.pose.x - x).abs() > 3.0, "imu only {:?} vs x {x}", b.pose);
@@ -448,7 +493,7 @@ mod tests {
 
     #[test]
     fn a_resumed_estimator_carries_on_from_the_saved_pose() {
-        let (est, x) = drive(EkfConfig::default(), 0.01, 10, |_, _| {});
+        let (est, x) = drive(EkfConfig::default(), 0.01, 10, |_, _| true);
         let snap = est.snapshot(EPOCH + 1000 * 10 * MS, "boot");
         assert!((snap.pose[0] - x).abs() < 0.05 && (snap.accel_bias[0] - 0.01).abs() < 0.003, "{snap:?}");
         let again = Estimator::resumed(EkfConfig::default(), EPOCH, &snap, 0.02);
@@ -460,7 +505,7 @@ mod tests {
 
     #[test]
     fn a_quiet_imu_makes_the_estimate_stale() {
-        let (est, _) = drive(EkfConfig::default(), 0.0, 2, |_, _| {});
+        let (est, _) = drive(EkfConfig::default(), 0.0, 2, |_, _| true);
         let last = EPOCH + 199 * 10 * MS;
         assert_eq!(estimate(&est, last + 50 * MS).stale & stale::ESTIMATE, 0);
         assert_ne!(estimate(&est, last + 150 * MS).stale & stale::ESTIMATE, 0, "100 ms without the IMU");
@@ -474,9 +519,30 @@ mod tests {
                 s.gyro_radps[2] = f64::INFINITY;
                 s.orientation_wxyz = [f64::NAN; 4];
             }
+            true
         });
         let m = estimate(&est, EPOCH + 500 * 10 * MS);
         assert!(m.pose.x.is_finite() && m.speed_mps.is_finite() && m.covariance.iter().all(|c| c.is_finite()));
         assert!((m.pose.x - x).abs() < 0.05, "{} vs {x}", m.pose.x);
+    }
+
+    /// The IMU link resynchronises for 2 s while the robot drives: the applied motion keeps
+    /// the position integrating (it had stood still for the gap's length before).
+    #[test]
+    fn the_position_integrates_the_applied_speed_through_an_imu_gap() {
+        let (est, x) = drive(EkfConfig::default(), 0.0, 8, |k, _| !(300..500).contains(&k));
+        let m = estimate(&est, EPOCH + 799 * 10 * MS);
+        assert!((m.pose.x - x).abs() < 0.01, "{} vs {x} after 2 s without the IMU", m.pose.x);
+    }
+
+    /// The IMU sample that sees the wheels start is handled before the command that
+    /// started them: it must not be taken for a standing robot's accelerometer bias (a zero
+    /// velocity update on it had cost 4.5 cm of position at every start).
+    #[test]
+    fn a_start_costs_no_position() {
+        let (est, x) = drive(EkfConfig::default(), 0.0, 3, |_, _| true);
+        let m = estimate(&est, EPOCH + 299 * 10 * MS);
+        assert!((m.pose.x - x).abs() < 0.005, "{} vs {x}", m.pose.x);
+        assert!(est.filter.x[BAX].abs() < 0.002, "accelerometer bias {}", est.filter.x[BAX]);
     }
 }

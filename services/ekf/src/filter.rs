@@ -31,6 +31,9 @@ pub const BG: usize = 6;
 pub const BAX: usize = 7;
 pub const BAY: usize = 8;
 
+/// How many noise σ an IMU reading at rest may stray (see [`RobotFilter::imu_at_rest`]).
+pub const REST_SIGMAS: f64 = 5.0;
+
 /// Noise and gates. Defaults: the paper's sensor values.
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -62,7 +65,7 @@ impl Default for FilterNoise {
             accel_mps2: 0.0019 * 9.80665,
             gyro_radps: 0.14f64.to_radians(),
             yaw_rad: 1.0f64.to_radians(),
-            command_v_mps: 0.02,
+            command_v_mps: 0.005,
             command_w_radps: 0.05,
             jerk: 30.0,
             yaw_accel: 3.0,
@@ -219,6 +222,15 @@ impl RobotFilter {
         let a = self.update(Scalar { z: v, h: self.x[V], jac: Self::unit(V), r: rv, angle: false, gated: false });
         let b = self.update(Scalar { z: w, h: self.x[W], jac: Self::unit(W), r: rw, angle: false, gated: false });
         (a, b)
+    }
+
+    /// Whether an IMU sample agrees that the robot stands: bias-corrected accelerations and
+    /// yaw rate within [`REST_SIGMAS`] of their noise. The applied command says the wheels
+    /// were told to stop; this says they have (and not yet started again: the sample that
+    /// sees a start can arrive before the command that caused it).
+    pub fn imu_at_rest(&self, gz: f64, ax: f64, ay: f64) -> bool {
+        let (sa, sg) = (REST_SIGMAS * self.noise.accel_mps2, REST_SIGMAS * self.noise.gyro_radps);
+        (ax - self.x[BAX]).abs() < sa && (ay - self.x[BAY]).abs() < sa && (gz - self.x[BG]).abs() < sg
     }
 
     /// The robot stands still: speed, acceleration and yaw rate are zero.

@@ -43,6 +43,13 @@ pub struct TrackerConfig {
     /// ... for this long after it was last seen while in the blanked sector (s), and for
     /// `coast_s` while in view (a wall that is not seen where it could be has gone).
     pub structure_memory_s: f64,
+    /// Angular obstacles (boxes: a face's ends or a corner beyond the arc's radius) go out
+    /// as surface points like walls, not as tracked discs (false: a disc over every return).
+    pub angular_as_structure: bool,
+    /// New tracks only within this range (m; tracks go on beyond it). Far off, beam
+    /// spacing breaks a wall seen at a grazing angle into post-sized pieces, and a track
+    /// born on one was later held for minutes by the radar's echo off another wall.
+    pub birth_range_m: f64,
 }
 
 impl Default for TrackerConfig {
@@ -63,6 +70,8 @@ impl Default for TrackerConfig {
             structure_spacing_m: 0.15,
             structure_range_m: 3.0,
             structure_memory_s: 20.0,
+            angular_as_structure: true,
+            birth_range_m: 3.5,
         }
     }
 }
@@ -159,8 +168,34 @@ pub(crate) fn in_sector(bearing: f64, start: f64, width: f64) -> bool {
 /// Splits a scan (sorted by bearing) into clusters and fits a circle to each small one,
 /// the whole scan seen from one pose (a robot standing still).
 pub fn detect(scan: &LidarScan, robot: &Pose2D, cfg: &TrackerConfig) -> Vec<Detection> {
-    detect_moving(scan, |_| *robot, cfg, &mut Vec::new())
+    detect_moving(scan, |_| *robot, cfg, &mut Surfaces::default())
 }
+
+/// What a scan shows besides its obstacles: surface points (walls, boxes), and where a
+/// straight wall runs on into the blanked sector.
+#[derive(Debug, Default, Clone)]
+pub struct Surfaces {
+    pub points: Vec<[f64; 2]>,
+    pub into_sector: Vec<WallRun>,
+}
+
+impl Surfaces {
+    pub fn clear(&mut self) {
+        self.points.clear();
+        self.into_sector.clear();
+    }
+}
+
+/// A wall's last visible return before the blanked sector, and the wall's direction on
+/// into it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WallRun {
+    pub from: [f64; 2],
+    pub dir: [f64; 2],
+}
+
+/// How far a wall is assumed to run on into the blanked sector (m).
+const WALL_RUN_M: f64 = 3.0;
 
 /// One return, placed in the world with the robot's pose when it was taken.
 #[derive(Debug, Clone, Copy)]
@@ -204,8 +239,12 @@ fn line_fit(pts: &[[f64; 2]]) -> ([f64; 2], [f64; 2], f64, f64) {
 /// sector, out of range): there the object may go on.
 struct Cluster {
     pts: Vec<Placed>,
+    /// The blanked sector hides what lies before the first / after the last return.
     open_start: bool,
     open_end: bool,
+    /// A nearer return next to the first / last one hides what lies beyond it.
+    occluded_start: bool,
+    occluded_end: bool,
 }
 
 /// [`detect`] for a robot that moved during the revolution: `pose_at(t)` is the robot's
@@ -224,11 +263,13 @@ pub fn detect_moving(
     scan: &LidarScan,
     pose_at: impl Fn(f64) -> Pose2D,
     cfg: &TrackerConfig,
-    structure: &mut Vec<[f64; 2]>,
+    surfaces: &mut Surfaces,
 ) -> Vec<Detection> {
     let mut clusters: Vec<Cluster> = Vec::new();
-    // Whether the previous return (cyclically: the scan's last for its first) went unseen.
+    // Whether the previous point (cyclically: the scan's last for its first) was blanked,
+    // and whether it was a return.
     let mut after_gap = false;
+    let mut after_return = false;
     let blanked = |bearing: f32| {
         scan.blind_width_rad > 0.0
             && in_sector(bearing as f64, scan.blind_start_rad as f64, scan.blind_width_rad as f64)
@@ -236,15 +277,18 @@ pub fn detect_moving(
     for p in scan.points() {
         if !p.range_m.is_finite() {
             // Only the blanked sector hides a continuation; no return elsewhere means
-            // nothing within range.
-            if blanked(p.angle_rad) {
-                after_gap = true;
-                if let Some(c) = clusters.last_mut() {
-                    c.open_end = true;
-                }
+            // nothing within range (and ends what a blanked stretch before it hid).
+            after_gap = blanked(p.angle_rad);
+            if after_gap
+                && after_return
+                && let Some(c) = clusters.last_mut()
+            {
+                c.open_end = true;
             }
+            after_return = false;
             continue;
         }
+        after_return = true;
         let pose = pose_at(scan.time_of(p.angle_rad));
         let (a, r) = (pose.yaw + p.angle_rad as f64, p.range_m as f64);
         let q = Placed { world: [pose.x + r * a.cos(), pose.y + r * a.sin()], origin: [pose.x, pose.y], range: r };
@@ -265,13 +309,24 @@ pub fn detect_moving(
         if join {
             clusters.last_mut().expect("joined").pts.push(q);
         } else {
+            let mut occluded_start = false;
             if let Some(c) = clusters.last_mut()
                 && !after_gap
             {
-                // Ended by a nearer or farther return: the object's own edge.
+                // Ended by a farther return: the object's own edge. By a nearer one: that
+                // one stands in front of whatever continues.
                 c.open_end = false;
+                let last = c.pts.last().expect("non-empty").range;
+                c.occluded_end = q.range < last;
+                occluded_start = last < q.range;
             }
-            clusters.push(Cluster { pts: vec![q], open_start: after_gap, open_end: false });
+            clusters.push(Cluster {
+                pts: vec![q],
+                open_start: after_gap,
+                open_end: false,
+                occluded_start,
+                occluded_end: false,
+            });
         }
         after_gap = false;
     }
@@ -301,6 +356,10 @@ pub fn detect_moving(
             let tail = clusters.pop().unwrap();
             clusters[0].pts.splice(0..0, tail.pts);
             clusters[0].open_start = tail.open_start;
+            clusters[0].occluded_start = tail.occluded_start;
+        } else if adjacent && seen(scan.points().first()) && seen(scan.points().last()) {
+            clusters[0].occluded_start = last.range < first.range;
+            clusters.last_mut().unwrap().occluded_end = first.range < last.range;
         }
     }
     clusters
@@ -311,16 +370,31 @@ pub fn detect_moving(
             let (mean, _, length, across) = line_fit(&world);
             let width = dist(world[0], *world.last().unwrap()).max(length);
             let straight = across < 1.2 * cfg.lidar_sigma_m && length >= 0.35;
-            if width > cfg.max_obstacle_width_m || (straight && (cl.open_start || cl.open_end)) {
-                let mut last: Option<[f64; 2]> = None;
-                for (i, p) in world.iter().enumerate() {
-                    let end = i + 1 == world.len();
-                    if last.is_none_or(|l| {
-                        dist(l, *p) >= cfg.structure_spacing_m || (end && dist(l, *p) > 0.3 * cfg.structure_spacing_m)
-                    }) {
-                        structure.push(*p);
-                        last = Some(*p);
+            // Hidden at both ends (by the sector or a nearer object), a small piece has no
+            // edge of its own to size or place a disc by: it is a glimpse of something
+            // behind, mostly a wall beside a person at the sector's edge. Kept as surface
+            // points: a track over it slid along the wall with the sector's edge, and the
+            // radar's echo off the wall then held it in the sector for minutes.
+            let glimpse = (cl.open_start || cl.occluded_start) && (cl.open_end || cl.occluded_end);
+            if width > cfg.max_obstacle_width_m
+                || (straight && (cl.open_start || cl.open_end))
+                || (glimpse && width <= PARTIAL_POST_WIDTH_M)
+            {
+                surface_points(&world, cfg.structure_spacing_m, &mut surfaces.points);
+                // Where it runs into the sector, a wall (wider than any obstacle: not a
+                // box's face) goes on as straight as its last half metre (of a room's
+                // corner, only that side is straight).
+                let wall = width > cfg.max_obstacle_width_m;
+                for (open, from_end) in [(wall && cl.open_end, true), (wall && cl.open_start, false)] {
+                    let from = if from_end { *world.last().expect("non-empty") } else { world[0] };
+                    let tail: Vec<[f64; 2]> = world.iter().copied().filter(|p| dist(*p, from) <= 0.6).collect();
+                    let (m, d, length, across) = line_fit(&tail);
+                    if !open || tail.len() < 4 || length < 0.3 || across > 1.5 * cfg.lidar_sigma_m {
+                        continue;
                     }
+                    // The fitted direction, pointing from the tail's middle out past `from`.
+                    let sign = if (from[0] - m[0]) * d[0] + (from[1] - m[1]) * d[1] >= 0.0 { 1.0 } else { -1.0 };
+                    surfaces.into_sector.push(WallRun { from, dir: [sign * d[0], sign * d[1]] });
                 }
                 return None;
             }
@@ -351,10 +425,45 @@ pub fn detect_moving(
             let o = cl.pts[cl.pts.len() / 2].origin;
             let (dx, dy) = (mean[0] - o[0], mean[1] - o[1]);
             let d = dx.hypot(dy).max(1e-6);
+            let center = [mean[0] + radius * dx / d, mean[1] + radius * dy / d];
+            // An angular one's disc covers every return: a box seen face on (a straight
+            // cluster) has its corners w/√2 from the centre, not w/2 (they stuck out 0.1 m
+            // and were passed inside d_safe); one seen across a corner has the corner nearer
+            // than the arc's mean. Round ones (posts, people) keep the arc's radius: their
+            // returns lie on it, and the noise of the farthest would only inflate it.
+            // Told apart by the returns' distances from the centre: a round one's ends (the
+            // tangent points) lie on its radius, a box face's ends (its corners) 0.1 m beyond;
+            // a corner seen end on lies 0.18 m beyond. (Measured on people of radius 0.2 m:
+            // ends at most 0.072 m beyond, the nearest returns up to 0.13 m, as the centre
+            // is pushed back from the arc's mean by a full radius.)
+            let covering = world.iter().map(|p| dist(*p, center)).fold(radius, f64::max);
+            let ends = dist(world[0], center).max(dist(*world.last().expect("non-empty"), center));
+            let sigma = cfg.lidar_sigma_m;
+            let angular =
+                width > PARTIAL_POST_WIDTH_M && (ends > radius + 3.0 * sigma || covering > radius + 5.0 * sigma);
+            if angular && cfg.angular_as_structure {
+                // Its faces as surface points: the controller then keeps d_safe from the
+                // faces, not from a disc over the corners that closed the way beside a box.
+                surface_points(&world, cfg.structure_spacing_m, &mut surfaces.points);
+                return None;
+            }
+            let radius = if angular { covering.min(cfg.max_obstacle_width_m / 2.0) } else { radius };
             let partial = open.then(|| PartialView { points: world.clone() });
-            Some(Detection { center: [mean[0] + radius * dx / d, mean[1] + radius * dy / d], radius, partial })
+            Some(Detection { center, radius, partial })
         })
         .collect()
+}
+
+/// `world`'s returns thinned to about `spacing` apart (both ends kept), onto `out`.
+fn surface_points(world: &[[f64; 2]], spacing: f64, out: &mut Vec<[f64; 2]>) {
+    let mut last: Option<[f64; 2]> = None;
+    for (i, p) in world.iter().enumerate() {
+        let end = i + 1 == world.len();
+        if last.is_none_or(|l| dist(l, *p) >= spacing || (end && dist(l, *p) > 0.3 * spacing)) {
+            out.push(*p);
+            last = Some(*p);
+        }
+    }
 }
 
 /// Whether the LiDAR cannot see `p` from `robot`: in the blanked sector widened by `margin`
@@ -394,13 +503,24 @@ pub struct Tracker {
     pub tracks: Vec<Track>,
     /// Points of structure (walls) near the robot.
     pub structure: Vec<StructurePoint>,
+    /// Where the last scan's straight walls run on into the blanked sector, and when.
+    wall_runs: Vec<WallRun>,
+    wall_runs_s: f64,
     next_id: u32,
     now_s: f64,
 }
 
 impl Tracker {
     pub fn new(cfg: TrackerConfig) -> Self {
-        Self { cfg, tracks: Vec::new(), structure: Vec::new(), next_id: 1, now_s: 0.0 }
+        Self {
+            cfg,
+            tracks: Vec::new(),
+            structure: Vec::new(),
+            wall_runs: Vec::new(),
+            wall_runs_s: f64::NEG_INFINITY,
+            next_id: 1,
+            now_s: 0.0,
+        }
     }
 
     /// Constant-velocity prediction to `t` (s).
@@ -487,11 +607,11 @@ impl Tracker {
             }
         }
         for (j, d) in detections.iter().enumerate() {
-            if !used[j] {
+            let range = (d.center[0] - robot.x).hypot(d.center[1] - robot.y) - d.radius;
+            if !used[j] && range <= self.cfg.birth_range_m {
                 self.birth(d);
             }
         }
-        let _ = robot;
     }
 
     /// A LiDAR measurement of the centre with covariance `r` (and of the radius).
@@ -553,7 +673,8 @@ impl Tracker {
                     in_sector(dy.atan2(dx) - sensor.yaw + fov / 2.0, 0.0, fov)
                 })
                 .map(|p| (p.p[0] - sensor.x).hypot(p.p[1] - sensor.y))
-                .fold(f64::INFINITY, f64::min);
+                .fold(f64::INFINITY, f64::min)
+                .min(self.wall_run_range(sensor, fov));
             if (rho - wall).abs() < 0.1 {
                 continue;
             }
@@ -567,7 +688,8 @@ impl Tracker {
                 let bearing = dy.atan2(dx) - sensor.yaw;
                 // A track the LiDAR no longer places may lag outside the cone the person
                 // walked into (its velocity decays): look a little wider for it.
-                let slack = if self.now_s - t.lidar_s > 0.5 { 0.45 } else { 0.1 };
+                let hidden = self.now_s - t.lidar_s > 0.5;
+                let slack = if hidden { 0.45 } else { 0.1 };
                 if !in_sector(bearing + fov / 2.0 + slack, 0.0, fov + 2.0 * slack) {
                     continue;
                 }
@@ -575,9 +697,11 @@ impl Tracker {
                 let s = (h.transpose() * t.p * h)[0] + sigma * sigma + 0.01f64.powi(2);
                 let y = rho - (dist - t.radius);
                 let m = y * y / s;
-                // Within the χ² gate, or within 0.3 m: a hidden track's velocity decays
-                // (hidden_velocity_tau_s), so one that walks on falls behind its ranges.
-                if (m < self.cfg.gate_1d || y.abs() < 0.3) && best.is_none_or(|b| m < b.1) {
+                // Within the χ² gate, or for a hidden track within 0.3 m: its velocity
+                // decays (hidden_velocity_tau_s), so one that walks on falls behind its
+                // ranges. Not for one the LiDAR places: a wall's echo 0.27 m short of a
+                // person just outside the cone took their track into the sector for good.
+                if (m < self.cfg.gate_1d || (hidden && y.abs() < 0.3)) && best.is_none_or(|b| m < b.1) {
                     best = Some((i, m));
                 }
             }
@@ -617,10 +741,12 @@ impl Tracker {
 
     /// Structure seen in a scan (points `structure_spacing_m` apart): a point near a
     /// remembered one refreshes it, the others are added.
-    pub fn update_structure(&mut self, points: &[[f64; 2]]) {
+    pub fn update_structure(&mut self, surfaces: &Surfaces) {
         let now = self.now_s;
+        self.wall_runs.clone_from(&surfaces.into_sector);
+        self.wall_runs_s = now;
         let near = 0.6 * self.cfg.structure_spacing_m;
-        for p in points {
+        for p in &surfaces.points {
             match self.structure.iter_mut().find(|s| dist(s.p, *p) < near) {
                 Some(s) => s.seen_s = now,
                 None => self.structure.push(StructurePoint { p: *p, seen_s: now }),
@@ -630,6 +756,28 @@ impl Tracker {
             self.structure.sort_by(|a, b| b.seen_s.total_cmp(&a.seen_s));
             self.structure.truncate(MAX_STRUCTURE_POINTS);
         }
+    }
+
+    /// The nearest point in the radar's cone of the walls the last scan saw run into the
+    /// blanked sector, continued straight for [`WALL_RUN_M`] (the radar sees them in the
+    /// sector, where the LiDAR never mapped them: their echo had held a person's track
+    /// there for minutes). Infinite without a recent scan.
+    fn wall_run_range(&self, sensor: &Pose2D, fov: f64) -> f64 {
+        if self.now_s - self.wall_runs_s > 1.0 {
+            return f64::INFINITY;
+        }
+        let step = 0.05;
+        let mut nearest = f64::INFINITY;
+        for w in &self.wall_runs {
+            for k in 0..=(WALL_RUN_M / step) as usize {
+                let p = [w.from[0] + w.dir[0] * step * k as f64, w.from[1] + w.dir[1] * step * k as f64];
+                let (dx, dy) = (p[0] - sensor.x, p[1] - sensor.y);
+                if in_sector(dy.atan2(dx) - sensor.yaw + fov / 2.0, 0.0, fov) {
+                    nearest = nearest.min(dx.hypot(dy));
+                }
+            }
+        }
+        nearest
     }
 
     /// Drops tracks by the death rules; `robot` and `coverage` say what the LiDAR can see.
@@ -787,12 +935,103 @@ mod tests {
     fn a_wall_cut_by_the_blind_sector_is_not_an_obstacle() {
         let robot = Pose2D::default();
         let cfg = TrackerConfig::default();
-        // 0.8 m of flat face, seen whole: a box side, an obstacle.
-        assert_eq!(detect(&wall_scan(-0.5, 0.3, false), &robot, &cfg).len(), 1);
+        // 0.8 m of flat face, seen whole: a box side, an obstacle, sent as surface points
+        // from one end of the face to the other.
+        let mut surfaces = Surfaces::default();
+        let d = detect_moving(&wall_scan(-0.5, 0.3, false), |_| robot, &cfg, &mut surfaces);
+        assert!(d.is_empty(), "{d:?}");
+        let surface = &surfaces.points;
+        let xs = surface.iter().map(|p| p[0]);
+        let (lo, hi) = (xs.clone().fold(f64::INFINITY, f64::min), xs.fold(f64::NEG_INFINITY, f64::max));
+        assert!(lo < -0.48 && hi > 0.28 && surface.iter().all(|p| (p[1] - 1.0).abs() < 0.01), "{surface:?}");
+        // Tracked as a disc instead, a 0.5 m cube's face: the disc covers the face's ends
+        // (its corners, 0.35 m from the centre), not only its middle.
+        let discs = TrackerConfig { angular_as_structure: false, ..TrackerConfig::default() };
+        let d = detect(&wall_scan(-0.25, 0.25, false), &robot, &discs);
+        assert_eq!(d.len(), 1, "{d:?}");
+        for end in [[-0.25, 1.0], [0.25, 1.0]] {
+            assert!(dist(d[0].center, end) <= d[0].radius + 0.02, "{end:?} outside {:?}", d[0]);
+        }
         // The same face running into the blanked sector: its visible 0.5 m is a lower
         // bound of a straight thing, a piece of wall, not a 0.25 m-radius post.
         let d = detect(&wall_scan(-0.5, 0.3, true), &robot, &cfg);
         assert!(d.is_empty(), "{d:?}");
+    }
+
+    /// A person just right of straight ahead, a wall 3 m away behind them, the sector
+    /// blanked from straight ahead leftwards: the few degrees of wall between the person
+    /// and the sector are hidden at both ends and become wall points, not an obstacle
+    /// track (one slid along the wall with the sector's edge in the long run).
+    #[test]
+    fn a_glimpse_of_wall_between_a_person_and_the_sector_is_not_an_obstacle() {
+        let robot = Pose2D::default();
+        let (person, wall) = (([1.0, -0.25], 0.2), ([5.0, 0.0], 2.0));
+        let mut surfaces = Surfaces::default();
+        let mut scan = scan_of(&[person, wall], &robot, true);
+        scan.blind_width_rad = std::f32::consts::FRAC_PI_2;
+        let d = detect_moving(&scan, |_| robot, &TrackerConfig::default(), &mut surfaces);
+        let surface = &surfaces.points;
+        assert!(d.iter().any(|d| dist(d.center, person.0) < 0.1), "the person: {d:?} surface {surface:?}");
+        // The glimpse spans bearings from about -3° to 0° on the wall at x ≈ 3.
+        let near_glimpse = |p: [f64; 2]| p[0] > 2.5 && (-0.25..=0.05).contains(&p[1]);
+        assert!(!d.iter().any(|d| near_glimpse(d.center) || dist(d.center, [3.0, -0.08]) < 0.5), "{d:?}");
+        assert!(surface.iter().any(|p| near_glimpse(*p)), "no wall points in the glimpse: {surface:?}");
+    }
+
+    /// A confirmed track of a person standing at `at`, last placed by the LiDAR at t = 1 s.
+    fn tracker_with_person(at: [f64; 2]) -> Tracker {
+        let mut tr = Tracker::new(TrackerConfig::default());
+        let robot = Pose2D::default();
+        for k in 0..=10 {
+            tr.predict(k as f64 * 0.1);
+            tr.update_lidar(&[Detection { center: at, radius: 0.2, partial: None }], &robot);
+        }
+        assert!(tr.tracks.len() == 1 && tr.tracks[0].confirmed());
+        tr
+    }
+
+    /// The radar's echo off a wall, 0.27 m short of a person the LiDAR places, leaves the
+    /// person where the LiDAR put them (it had dragged their track into the sector); the
+    /// same echo moves a person hidden for a while, whose velocity has decayed.
+    #[test]
+    fn a_wall_echo_does_not_take_a_visible_track() {
+        let radar = Pose2D { x: 0.0, y: 0.0, yaw: 0.0 };
+        let fov = 65f64.to_radians();
+        let at: [f64; 2] = [3.15, 0.3];
+        let rho = at[0].hypot(at[1]) - 0.2 - 0.27;
+        let mut visible = tracker_with_person(at);
+        visible.predict(1.2);
+        assert_eq!(visible.update_radar(&[rho], &radar, fov), 0);
+        assert!(dist(visible.tracks[0].center(), at) < 0.01);
+        let mut hidden = tracker_with_person(at);
+        hidden.predict(2.0);
+        assert_eq!(hidden.update_radar(&[rho], &radar, fov), 1, "a hidden track takes ranges within 0.3 m");
+    }
+
+    /// A wall seen up to the sector's edge runs on into it: the radar's echo off that
+    /// stretch (where the LiDAR never mapped it) is the wall, not the hidden person.
+    #[test]
+    fn a_wall_running_into_the_sector_explains_its_radar_echo() {
+        let radar = Pose2D { x: 0.0, y: 0.0, yaw: std::f64::consts::FRAC_PI_4 };
+        let fov = 65f64.to_radians();
+        // A person hidden at 1.6 m, 45° left; a wall x = 2 seen from y = -1 up to y = 0
+        // (bearing 0, the sector's edge), running on north. Its nearest point in the cone
+        // (at 12.5°) is 2.05 m away.
+        let mut tr = tracker_with_person([1.13, 1.13]);
+        tr.predict(2.0);
+        let wall_echo = 2.0 / 12.5f64.to_radians().cos();
+        let surfaces =
+            Surfaces { points: Vec::new(), into_sector: vec![WallRun { from: [2.0, 0.0], dir: [0.0, 1.0] }] };
+        tr.update_structure(&surfaces);
+        assert_eq!(tr.update_radar(&[wall_echo], &radar, fov), 0, "the wall's echo");
+        let person = 1.13f64.hypot(1.13) - 0.2;
+        assert_eq!(tr.update_radar(&[person + 0.02], &radar, fov), 1, "the person's echo");
+        // Without the wall's run the same echo would have been taken for the person.
+        let mut unexplained = tracker_with_person([1.13, 1.13]);
+        unexplained.predict(2.0);
+        let before = unexplained.tracks[0].center();
+        assert_eq!(unexplained.update_radar(&[person + 0.25], &radar, fov), 1);
+        assert!(dist(unexplained.tracks[0].center(), before) > 0.05);
     }
 
     #[test]
@@ -813,7 +1052,7 @@ mod tests {
             p.range_m = one.points.iter().find(|q| q.angle_rad == p.angle_rad).unwrap().range_m;
         }
         let cfg = TrackerConfig::default();
-        let moving = detect_moving(&scan, pose_at, &cfg, &mut Vec::new());
+        let moving = detect_moving(&scan, pose_at, &cfg, &mut Surfaces::default());
         assert_eq!(moving.len(), 1, "{moving:?}");
         let err = dist(moving[0].center, post.0);
         let naive = detect(&scan, &Pose2D::default(), &cfg);
