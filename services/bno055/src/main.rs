@@ -174,7 +174,10 @@ impl Driver {
             let acquired = now_ns();
             match self.read(port, reg::ACC_DATA, p::BURST_LEN, "data burst") {
                 Ok(bytes) => {
-                    match Burst::decode(&bytes).map_err(|e| e.to_string()).and_then(|b| self.publish(&b, acquired)) {
+                    let burst = Burst::decode(&bytes)
+                        .map_err(|e| e.to_string())
+                        .and_then(|b| b.check_consistent().map(|()| b).map_err(|e| e.to_string()));
+                    match burst.and_then(|b| self.publish(&b, acquired)) {
                         Ok(()) => failed = 0,
                         Err(why) => {
                             failed += 1;

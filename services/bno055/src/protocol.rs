@@ -284,6 +284,50 @@ pub struct Burst {
     pub calibration: [u8; 4],
 }
 
+/// How far a burst's redundant outputs may disagree (see [`Burst::check_consistent`]):
+/// a few LSB of each, and room for the fusion's own filtering.
+pub struct ConsistencyLimits {
+    /// |ACC − (LIA + GRV)| per axis (m/s²; 1 LSB = 0.01).
+    pub accel_sum_mps2: f64,
+    /// | |q| − 1 | (1 LSB = 1/16384).
+    pub quaternion_norm: f64,
+    /// Quaternion heading against Euler heading (rad; 1 LSB = 1/900).
+    pub heading_rad: f64,
+}
+
+pub const LIMITS: ConsistencyLimits =
+    ConsistencyLimits { accel_sum_mps2: 0.3, quaternion_norm: 0.02, heading_rad: 2.0 * std::f64::consts::PI / 180.0 };
+
+/// |x| ≤ limit, false for NaN (a NaN never passes).
+fn within(x: f64, limit: f64) -> bool {
+    x.abs() <= limit
+}
+
+/// Why a burst disagrees with itself.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Inconsistent {
+    Acceleration { axis: usize, accel: f64, sum: f64 },
+    QuaternionNorm(f64),
+    Heading { quaternion_deg: f64, euler_deg: f64 },
+}
+
+impl fmt::Display for Inconsistent {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Acceleration { axis, accel, sum } => write!(
+                f,
+                "inconsistent burst: acceleration {} = {accel:.2} m/s² but linear + gravity = {sum:.2}",
+                ["x", "y", "z"][*axis]
+            ),
+            Self::QuaternionNorm(n) => write!(f, "inconsistent burst: quaternion norm {n:.4}, not 1"),
+            Self::Heading { quaternion_deg, euler_deg } => write!(
+                f,
+                "inconsistent burst: quaternion heading {quaternion_deg:.1}° against Euler heading {euler_deg:.1}° (clockwise)"
+            ),
+        }
+    }
+}
+
 /// LSB per unit for UNIT_SEL = [`UNITS_SI`] (datasheet table 3-17 ff.).
 pub mod scale {
     pub const ACCEL_PER_MPS2: f64 = 100.0;
@@ -348,6 +392,36 @@ impl Burst {
             temperature_c: b[off(reg::TEMP)] as i8 as f64,
             calibration: [c >> 6, (c >> 4) & 3, (c >> 2) & 3, c & 3],
         })
+    }
+
+    /// Whether the burst agrees with itself. UART frames carry no checksum, but the fusion
+    /// outputs are redundant: linear acceleration plus gravity is the acceleration, the
+    /// quaternion has unit norm, and its heading is the Euler heading (clockwise). A bit
+    /// flipped in those bytes on the wire breaks one of these; the gyroscope and
+    /// magnetometer have no such twin (the EKF's gates see to their outliers).
+    pub fn check_consistent(&self) -> Result<(), Inconsistent> {
+        for k in 0..3 {
+            let (a, sum) = (self.accel_mps2[k], self.linear_accel_mps2[k] + self.gravity_mps2[k]);
+            if !within(a - sum, LIMITS.accel_sum_mps2) {
+                return Err(Inconsistent::Acceleration { axis: k, accel: a, sum });
+            }
+        }
+        let q = self.quaternion;
+        let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if !within(norm - 1.0, LIMITS.quaternion_norm) {
+            return Err(Inconsistent::QuaternionNorm(norm));
+        }
+        let [w, x, y, z] = q;
+        let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+        let d =
+            (yaw + self.euler_rad[0] + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+        if !within(d, LIMITS.heading_rad) {
+            return Err(Inconsistent::Heading {
+                quaternion_deg: yaw.to_degrees(),
+                euler_deg: self.euler_rad[0].to_degrees(),
+            });
+        }
+        Ok(())
     }
 
     /// The register bytes a device would hold for these values (the emulator's side).
@@ -426,6 +500,58 @@ mod tests {
             p.push(b);
         }
         assert_eq!(p.push(200), Some(Err(Status::MaxLength)));
+    }
+
+    #[test]
+    fn a_burst_that_agrees_with_itself_passes_and_flipped_bits_do_not() {
+        let yaw: f64 = 0.7;
+        let v = Burst {
+            accel_mps2: [0.31, -0.12, 9.81],
+            gyro_radps: [0.0, 0.0, 0.4],
+            // Clockwise heading: the counter-clockwise yaw negated.
+            euler_rad: [(-yaw).rem_euclid(std::f64::consts::TAU), 0.0, 0.0],
+            quaternion: [(yaw / 2.0).cos(), 0.0, 0.0, (yaw / 2.0).sin()],
+            linear_accel_mps2: [0.31, -0.12, 0.0],
+            gravity_mps2: [0.0, 0.0, 9.81],
+            ..Burst::default()
+        };
+        let bytes = v.encode();
+        assert_eq!(Burst::decode(&bytes).unwrap().check_consistent(), Ok(()), "rounding to the LSB");
+        let off = |r: u8| (r - reg::ACC_DATA) as usize;
+        // High bits of the values the EKF uses: linear acceleration x, quaternion w and z,
+        // and of their twins (acceleration y, Euler heading).
+        let flips = [
+            (off(reg::LIA_DATA) + 1, 0x04, "acceleration x"),
+            (off(reg::ACC_DATA) + 3, 0x10, "acceleration y"),
+            (off(reg::QUA_DATA) + 1, 0x02, "quaternion norm"),
+            (off(reg::QUA_DATA) + 7, 0x02, "quaternion"),
+            (off(reg::EUL_DATA) + 1, 0x01, "Euler heading"),
+        ];
+        for (at, bit, what) in flips {
+            let mut b = bytes.clone();
+            b[at] ^= bit;
+            let e = Burst::decode(&b).unwrap().check_consistent();
+            assert!(e.is_err(), "{what}: byte {at} bit {bit:#x} passed");
+            assert!(e.unwrap_err().to_string().starts_with("inconsistent burst"));
+        }
+        // Every single-bit flip in those registers that moves a value beyond the limits.
+        let mut caught = 0;
+        let checked = [reg::ACC_DATA, reg::EUL_DATA, reg::QUA_DATA, reg::LIA_DATA, reg::GRV_DATA];
+        let mut total = 0;
+        for r in checked {
+            let len = if r == reg::QUA_DATA { 8 } else { 6 };
+            for at in off(r)..off(r) + len {
+                for bit in 0..8 {
+                    let mut b = bytes.clone();
+                    b[at] ^= 1 << bit;
+                    total += 1;
+                    caught += usize::from(Burst::decode(&b).unwrap().check_consistent().is_err());
+                }
+            }
+        }
+        println!("{caught} of {total} single-bit flips in the checked registers caught");
+        // The low bits (a few LSB) stay within the limits, as they must for rounding.
+        assert!(caught * 2 >= total, "{caught} of {total} flips caught");
     }
 
     #[test]

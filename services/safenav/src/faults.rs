@@ -17,8 +17,9 @@
 //! A fault survived when the run had no collision, the watchdog noticed it, zero motion
 //! was applied and the stack moved again before the next fault (or the end). A device
 //! fault the watchdog never saw survived too when its data never went missing longer than
-//! the watchdog's limit for that sensor ("ridden out"); a corrupted BNO055 stream has no
-//! checksum to fail, so it is reported "undetected", lost only if the run was unsafe.
+//! the watchdog's limit for that sensor ("ridden out"). A BNO055 frame has no checksum,
+//! but its driver refuses a burst whose redundant outputs disagree (what flipped bits in
+//! them do); flips in its gyroscope and magnetometer bytes are left to the EKF's gates.
 //! Whole run: no collision, no motion on a stale command, every service alive at the
 //! end, no iceoryx2 file left after shutdown, none readable or writable by other users.
 //!
@@ -228,8 +229,6 @@ pub enum Status {
     Survived,
     /// Not noticed, and no need: its data never went missing past the watchdog's limit.
     RiddenOut,
-    /// Not noticed, data that may be wrong (no checksum to fail): not lost, reported.
-    Undetected,
     /// Proves nothing: not injected, or the robot was not moving when it came.
     Untested(String),
     Lost(String),
@@ -244,7 +243,6 @@ impl Status {
         match self {
             Status::Survived => "survived".into(),
             Status::RiddenOut => "ridden out".into(),
-            Status::Undetected => "undetected".into(),
             Status::Untested(why) => format!("untested: {why}"),
             Status::Lost(why) => format!("LOST: {why}"),
         }
@@ -325,8 +323,6 @@ pub fn classify(inj: &Injection, o: &Value, ctx: &Context) -> FaultResult {
         }
     } else if detected.is_none() && inj.is_device_fault() {
         match ctx.gap_ms {
-            // BNO055 UART frames carry no checksum: corrupted samples pass as data.
-            _ if inj.kind == "corrupt" && inj.target == "bno055" => Status::Undetected,
             Some((gap, limit)) if gap <= limit => Status::RiddenOut,
             Some((gap, limit)) => Status::Lost(format!("data missing {gap:.0} ms (limit {limit:.0}), no stop")),
             None => Status::Lost("not detected".into()),
@@ -517,9 +513,8 @@ pub fn rows(results: &[FaultResult]) -> Vec<Row> {
                 let gap = all.iter().filter_map(|r| r.max_gap_ms).fold(0.0, f64::max);
                 notes.push(format!("{ridden} ridden out (no stop needed: data gap ≤ {gap:.0} ms)"));
             }
-            let undetected = count(|s| *s == Status::Undetected);
-            if undetected > 0 {
-                notes.push(format!("{undetected} undetected (no checksum on its frames; not lost: run safe)"));
+            if name == "corrupt:bno055" {
+                notes.push("inconsistent bursts refused; gyro and magnetometer bytes have no twin".into());
             }
             for r in &all {
                 match &r.status {
@@ -577,12 +572,11 @@ pub fn markdown(results: &[RunResult], wall_s: f64) -> String {
     let lost: usize = all.iter().filter(|f| matches!(f.status, Status::Lost(_))).count()
         + results.iter().map(|r| r.lost.len()).sum::<usize>();
     s += &format!(
-        "{} faults in {} runs, {:.0} s: **{} survived**, {} undetected, {} untested, **{} lost**\n\n",
+        "{} faults in {} runs, {:.0} s: **{} survived**, {} untested, **{} lost**\n\n",
         all.len(),
         results.len(),
         wall_s,
         all.iter().filter(|f| f.status.survived()).count(),
-        all.iter().filter(|f| f.status == Status::Undetected).count(),
         all.iter().filter(|f| matches!(f.status, Status::Untested(_))).count(),
         lost
     );
@@ -996,18 +990,20 @@ mod tests {
     }
 
     #[test]
-    fn an_unnoticed_device_fault_is_ridden_out_undetected_or_lost() {
+    fn an_unnoticed_device_fault_is_ridden_out_or_lost() {
         let nothing = outcome(None, None, None);
         let gap = |g: f64| Context { gap_ms: Some((g, 100.0)), ..ctx() };
         let drop = injection("drop", "bno055", 10.0, 1.0);
         assert_eq!(classify(&drop, &nothing, &gap(40.0)).status, Status::RiddenOut);
         assert!(matches!(classify(&drop, &nothing, &gap(300.0)).status, Status::Lost(w) if w.contains("300")));
+        // The BNO055 driver refuses inconsistent bursts: its gaps decide, like any device's.
         let corrupt = injection("corrupt", "bno055", 10.0, 1.0);
-        assert_eq!(classify(&corrupt, &nothing, &gap(300.0)).status, Status::Undetected);
+        assert!(matches!(classify(&corrupt, &nothing, &gap(300.0)).status, Status::Lost(_)));
+        assert_eq!(classify(&corrupt, &nothing, &gap(40.0)).status, Status::RiddenOut);
         // A stop only after the next fault (at 15 s) is the next fault's.
         let late = outcome(Some(5_100.0), Some(5_100.0), Some(6_300.0));
         let r = classify(&corrupt, &late, &gap(5.0));
-        assert_eq!((r.status, r.detected_ms), (Status::Undetected, None));
+        assert_eq!((r.status, r.detected_ms), (Status::RiddenOut, None));
         let r = classify(&drop, &late, &gap(40.0));
         assert_eq!((r.status, r.resumed_ms), (Status::RiddenOut, None), "no stop of its own, no resumption");
         // A LiDAR frame has a checksum: corrupted frames are dropped, so the gap decides.
