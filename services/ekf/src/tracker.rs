@@ -142,9 +142,18 @@ pub struct Track {
     pub hits: u32,
 }
 
+/// How long after the LiDAR last placed a track it counts as hidden (s): its velocity
+/// then decays, and the radar may update it a little outside its cone.
+const HIDDEN_AFTER_S: f64 = 0.5;
+
 impl Track {
     pub fn confirmed(&self) -> bool {
         self.hits >= 2
+    }
+
+    /// Whether the LiDAR has not placed it for [`HIDDEN_AFTER_S`] at `now_s`.
+    pub fn hidden(&self, now_s: f64) -> bool {
+        now_s - self.lidar_s > HIDDEN_AFTER_S
     }
 
     pub fn center(&self) -> [f64; 2] {
@@ -466,6 +475,13 @@ fn surface_points(world: &[[f64; 2]], spacing: f64, out: &mut Vec<[f64; 2]>) {
     }
 }
 
+/// Whether `p` lies in a radar's cone of `fov` (rad) from `sensor`, widened by `slack` (rad)
+/// on both sides.
+fn in_cone(p: [f64; 2], sensor: &Pose2D, fov: f64, slack: f64) -> bool {
+    let (dx, dy) = (p[0] - sensor.x, p[1] - sensor.y);
+    in_sector(dy.atan2(dx) - sensor.yaw + fov / 2.0 + slack, 0.0, fov + 2.0 * slack)
+}
+
 /// Whether the LiDAR cannot see `p` from `robot`: in the blanked sector widened by `margin`
 /// (rad) on both sides, or beyond its range.
 fn out_of_view(p: [f64; 2], robot: &Pose2D, coverage: &Coverage, margin: f64) -> bool {
@@ -551,7 +567,7 @@ impl Tracker {
         f_hidden[(3, 3)] = decay;
         let now = self.now_s;
         for t in &mut self.tracks {
-            let f = if tau > 0.0 && now - t.lidar_s > 0.5 { &f_hidden } else { &f };
+            let f = if tau > 0.0 && t.hidden(now) { &f_hidden } else { &f };
             t.x = f * t.x;
             t.p = f * t.p * f.transpose() + qm;
         }
@@ -662,19 +678,16 @@ impl Tracker {
         let sigma = self.cfg.radar_sigma_m;
         let mut updated = 0;
         let mut taken = vec![false; self.tracks.len()];
+        // A range that a wall the LiDAR mapped explains (its nearest point in the cone) is
+        // the wall, not a person: it must not drag a track there.
+        let wall = self
+            .structure
+            .iter()
+            .filter(|p| in_cone(p.p, sensor, fov, 0.0))
+            .map(|p| dist(p.p, [sensor.x, sensor.y]))
+            .fold(f64::INFINITY, f64::min)
+            .min(self.wall_run_range(sensor, fov));
         for &rho in ranges {
-            // A range that a wall the LiDAR mapped explains (its nearest point in the cone)
-            // is the wall, not a person: it must not drag a track there.
-            let wall = self
-                .structure
-                .iter()
-                .filter(|p| {
-                    let (dx, dy) = (p.p[0] - sensor.x, p.p[1] - sensor.y);
-                    in_sector(dy.atan2(dx) - sensor.yaw + fov / 2.0, 0.0, fov)
-                })
-                .map(|p| (p.p[0] - sensor.x).hypot(p.p[1] - sensor.y))
-                .fold(f64::INFINITY, f64::min)
-                .min(self.wall_run_range(sensor, fov));
             if (rho - wall).abs() < 0.1 {
                 continue;
             }
@@ -683,16 +696,14 @@ impl Tracker {
                 if taken[i] || !t.confirmed() {
                     continue;
                 }
-                let (dx, dy) = (t.x[0] - sensor.x, t.x[1] - sensor.y);
-                let dist = (dx * dx + dy * dy).sqrt().max(1e-6);
-                let bearing = dy.atan2(dx) - sensor.yaw;
                 // A track the LiDAR no longer places may lag outside the cone the person
                 // walked into (its velocity decays): look a little wider for it.
-                let hidden = self.now_s - t.lidar_s > 0.5;
-                let slack = if hidden { 0.45 } else { 0.1 };
-                if !in_sector(bearing + fov / 2.0 + slack, 0.0, fov + 2.0 * slack) {
+                let hidden = t.hidden(self.now_s);
+                if !in_cone(t.center(), sensor, fov, if hidden { 0.45 } else { 0.1 }) {
                     continue;
                 }
+                let (dx, dy) = (t.x[0] - sensor.x, t.x[1] - sensor.y);
+                let dist = (dx * dx + dy * dy).sqrt().max(1e-6);
                 let h = Vector4::new(dx / dist, dy / dist, 0.0, 0.0);
                 let s = (h.transpose() * t.p * h)[0] + sigma * sigma + 0.01f64.powi(2);
                 let y = rho - (dist - t.radius);
@@ -771,9 +782,8 @@ impl Tracker {
         for w in &self.wall_runs {
             for k in 0..=(WALL_RUN_M / step) as usize {
                 let p = [w.from[0] + w.dir[0] * step * k as f64, w.from[1] + w.dir[1] * step * k as f64];
-                let (dx, dy) = (p[0] - sensor.x, p[1] - sensor.y);
-                if in_sector(dy.atan2(dx) - sensor.yaw + fov / 2.0, 0.0, fov) {
-                    nearest = nearest.min(dx.hypot(dy));
+                if in_cone(p, sensor, fov, 0.0) {
+                    nearest = nearest.min(dist(p, [sensor.x, sensor.y]));
                 }
             }
         }
