@@ -27,6 +27,13 @@ mod validate;
 pub use messages::*;
 pub use validate::*;
 
+/// Yaw (counter-clockwise about z, rad) of a (w, x, y, z) quaternion, the convention of
+/// every `orientation_wxyz` field.
+pub fn yaw_of(q: &[f64; 4]) -> f64 {
+    let [w, x, y, z] = *q;
+    (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
+}
+
 /// Nanoseconds of `CLOCK_MONOTONIC`, the one clock every stamp in safenav uses.
 pub fn now_ns() -> u64 {
     let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };

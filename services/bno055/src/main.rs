@@ -220,8 +220,7 @@ impl Driver {
 
     /// Publishes a reading, or says why it is not fit to publish.
     fn publish(&mut self, b: &Burst, acquired_ns: u64) -> Result<(), String> {
-        let q = b.quaternion;
-        let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let (q, norm) = (b.quaternion, b.quaternion_norm());
         let mut s = ImuSample {
             accel_mps2: b.accel_mps2,
             linear_accel_mps2: b.linear_accel_mps2,

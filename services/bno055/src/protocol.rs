@@ -394,6 +394,11 @@ impl Burst {
         })
     }
 
+    /// |q|: 1 up to the 14-bit fixed point's rounding.
+    pub fn quaternion_norm(&self) -> f64 {
+        self.quaternion.iter().map(|v| v * v).sum::<f64>().sqrt()
+    }
+
     /// Whether the burst agrees with itself. UART frames carry no checksum, but the fusion
     /// outputs are redundant: linear acceleration plus gravity is the acceleration, the
     /// quaternion has unit norm, and its heading is the Euler heading (clockwise). A bit
@@ -406,13 +411,11 @@ impl Burst {
                 return Err(Inconsistent::Acceleration { axis: k, accel: a, sum });
             }
         }
-        let q = self.quaternion;
-        let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let norm = self.quaternion_norm();
         if !within(norm - 1.0, LIMITS.quaternion_norm) {
             return Err(Inconsistent::QuaternionNorm(norm));
         }
-        let [w, x, y, z] = q;
-        let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+        let yaw = ipc_types::yaw_of(&self.quaternion);
         let d =
             (yaw + self.euler_rad[0] + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
         if !within(d, LIMITS.heading_rad) {

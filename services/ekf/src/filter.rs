@@ -15,6 +15,7 @@
 //!
 //! Innovations beyond a χ² gate are rejected as outliers and counted.
 
+pub use ipc_types::yaw_of;
 use nalgebra::{SMatrix, SVector};
 
 pub const N: usize = 9;
@@ -75,12 +76,6 @@ impl Default for FilterNoise {
             gate: 16.0,
         }
     }
-}
-
-/// Yaw of a (w, x, y, z) quaternion.
-pub fn yaw_of(q: &[f64; 4]) -> f64 {
-    let [w, x, y, z] = *q;
-    (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
 }
 
 pub fn wrap(a: f64) -> f64 {
