@@ -90,7 +90,7 @@ pub struct Estimator {
     /// The paper's IMU-only integration, run when `robot_state = "imu_only"`.
     pub baseline: ImuDeadReckoning,
     /// Reused buffer for a scan's surfaces.
-    structure_scratch: Surfaces,
+    surfaces_scratch: Surfaces,
 }
 
 impl Estimator {
@@ -116,7 +116,7 @@ impl Estimator {
             epoch_ns,
             resets: 0,
             baseline: ImuDeadReckoning::new([x, y]),
-            structure_scratch: Surfaces::default(),
+            surfaces_scratch: Surfaces::default(),
             cfg,
         }
     }
@@ -276,13 +276,13 @@ impl Estimator {
         let mid = t + (scan.scan_duration_s.max(0.0) * 0.5e9) as u64;
         self.tracker.predict(self.secs(mid));
         let pose = self.pose_at(mid);
-        let mut structure = std::mem::take(&mut self.structure_scratch);
-        structure.clear();
+        let mut surfaces = std::mem::take(&mut self.surfaces_scratch);
+        surfaces.clear();
         let detections =
-            detect_moving(scan, |dt| self.pose_at(t + (dt * 1e9) as u64), &self.tracker.cfg, &mut structure);
+            detect_moving(scan, |dt| self.pose_at(t + (dt * 1e9) as u64), &self.tracker.cfg, &mut surfaces);
         self.tracker.update_lidar(&detections, &pose);
-        self.tracker.update_structure(&structure);
-        self.structure_scratch = structure;
+        self.tracker.update_structure(&surfaces);
+        self.surfaces_scratch = surfaces;
         self.inputs.lidar_coverage = Coverage {
             blind_start: scan.blind_start_rad as f64,
             blind_width: scan.blind_width_rad as f64,
@@ -325,11 +325,8 @@ impl Estimator {
     /// The robot filter predicted from its last input to `now`, so that an estimate
     /// describes the robot at its own stamp.
     fn filter_at(&self, now: u64) -> RobotFilter {
-        match self.inputs.filter_ns {
-            0 => self.filter.clone(),
-            from if now > from => predicted(&self.filter, now - from),
-            _ => self.filter.clone(),
-        }
+        let from = self.inputs.filter_ns;
+        if from > 0 && now > from { predicted(&self.filter, now - from) } else { self.filter.clone() }
     }
 
     pub fn fill(&self, m: &mut StateEstimate, now: u64) {

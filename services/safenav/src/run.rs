@@ -872,6 +872,15 @@ fn nees_report(rec: &Record) -> serde_json::Value {
     let one = [evaluate::chi2_quantile(3.0, 0.025), evaluate::chi2_quantile(3.0, 0.975)];
     let inside = pose.iter().filter(|&&n| n >= one[0] && n <= one[1]).count() as f64 / pose.len() as f64;
     let m1 = mean(&pose_1hz);
+    // Below the band the filter claims less than it knows (safe, loose); above it, more
+    // (its covariance cannot be trusted for margins).
+    let verdict = if m1 >= band[0] && m1 <= band[1] {
+        "consistent"
+    } else if m1 > band[1] {
+        "overconfident"
+    } else {
+        "conservative"
+    };
     json!({
         "pose": {
             "dof": 3,
@@ -879,10 +888,8 @@ fn nees_report(rec: &Record) -> serde_json::Value {
             "mean_1hz": m1,
             "samples_1hz": pose_1hz.len(),
             "band_95_of_mean_1hz": band,
-            "consistent": m1 >= band[0] && m1 <= band[1],
-            // Below the band the filter claims less than it knows (safe, loose); above
-            // it, more (its covariance cannot be trusted for margins).
-            "verdict": if m1 > band[1] { "overconfident" } else if m1 < band[0] { "conservative" } else { "consistent" },
+            "consistent": verdict == "consistent",
+            "verdict": verdict,
             "fraction_inside_per_sample_band_95": inside,
         },
         "state": {
