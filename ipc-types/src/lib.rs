@@ -27,6 +27,11 @@ mod validate;
 pub use messages::*;
 pub use validate::*;
 
+/// An angle wrapped into [-π, π).
+pub fn wrap(a: f64) -> f64 {
+    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+}
+
 /// Yaw (counter-clockwise about z, rad) of a (w, x, y, z) quaternion, the convention of
 /// every `orientation_wxyz` field.
 pub fn yaw_of(q: &[f64; 4]) -> f64 {

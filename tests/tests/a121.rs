@@ -7,7 +7,6 @@ use safenav_runtime::ipc::{Domain, Ipc};
 use safenav_sim::radar::RadarModel;
 use safenav_sim::world::World;
 use safenav_tests::harness::{Child, TestDomain, bin, json_lines, wait_until};
-use std::f64::consts::{PI, TAU};
 use std::time::{Duration, Instant};
 
 struct Rig {
@@ -67,7 +66,7 @@ fn person(world: &World, model: &RadarModel, t: f64) -> (f64, f64) {
     // The robot stands at the origin facing +x.
     let s = model.sensor_pose(&Pose2D::default());
     let bearing = (p.center[1] - s.y).atan2(p.center[0] - s.x);
-    let off = (bearing - s.yaw + PI).rem_euclid(TAU) - PI;
+    let off = ipc_types::wrap(bearing - s.yaw);
     (p.surface_distance([s.x, s.y]), off)
 }
 

@@ -416,8 +416,7 @@ impl Burst {
             return Err(Inconsistent::QuaternionNorm(norm));
         }
         let yaw = ipc_types::yaw_of(&self.quaternion);
-        let d =
-            (yaw + self.euler_rad[0] + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+        let d = ipc_types::wrap(yaw + self.euler_rad[0]);
         if !within(d, LIMITS.heading_rad) {
             return Err(Inconsistent::Heading {
                 quaternion_deg: yaw.to_degrees(),

@@ -15,7 +15,7 @@
 //!
 //! Innovations beyond a χ² gate are rejected as outliers and counted.
 
-pub use ipc_types::yaw_of;
+pub use ipc_types::{wrap, yaw_of};
 use nalgebra::{SMatrix, SVector};
 
 pub const N: usize = 9;
@@ -76,10 +76,6 @@ impl Default for FilterNoise {
             gate: 16.0,
         }
     }
-}
-
-pub fn wrap(a: f64) -> f64 {
-    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
 
 #[derive(Debug, Clone)]

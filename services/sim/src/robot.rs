@@ -92,7 +92,7 @@ impl Robot {
             self.pose.y -= v / w * (new_yaw.cos() - yaw.cos());
             self.pose.yaw = new_yaw;
         }
-        self.pose.yaw = (self.pose.yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+        self.pose.yaw = ipc_types::wrap(self.pose.yaw);
     }
 }
 
