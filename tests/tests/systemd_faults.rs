@@ -579,10 +579,11 @@ fn every_service_comes_back_under_systemd_and_the_robot_stops_meanwhile() {
     let moving = wait_until(Duration::from_secs(60), || applied(&applied_echo).iter().any(|&(_, mv)| mv));
     assert!(
         moving,
-        "the stack never moved the robot; echo: {}\nnmpc journal:\n{}\nwatchdog journal:\n{}",
+        "the stack never moved the robot; echo: {}\nnmpc journal:\n{}\nwatchdog journal:\n{}\nekf journal:\n{}",
         applied_echo.stderr(),
         m.journal("safenav-nmpc.service"),
-        m.journal("safenav-watchdog.service")
+        m.journal("safenav-watchdog.service"),
+        m.journal("safenav-ekf.service")
     );
 
     let mut outcomes = Vec::new();

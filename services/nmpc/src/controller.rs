@@ -149,7 +149,7 @@ impl Controller {
         self.progress = path.project(pose.position(), self.progress - 0.5, self.progress + 0.5);
 
         let clearance = self.cfg.constraints.d_safe_m + self.cfg.model.robot_radius_m;
-        let bounds = self.cfg.bounds();
+        let bounds = self.cfg.bounds().including(pose.x, pose.y);
         let plan = self.planner.plan(path, self.progress, pose.position(), obstacles, clearance, &bounds);
         let changed = match plan {
             Plan::Blocked { s, goal_occupied } => {
@@ -172,6 +172,8 @@ impl Controller {
         };
         let p = &mut self.problem;
         p.x0 = pose;
+        // The robot may not go further out, but it need not be back in within one step.
+        p.bounds = bounds;
         let r = &self.cfg.reference;
         follow_line(
             self.planner.detour(),
@@ -333,6 +335,19 @@ mod tests {
         let cmd = c.step(State::new(3.97, 0.01, 0.0), &[]);
         assert_eq!((cmd.status, cmd.control), (SolverStatus::GoalReached, Control::ZERO));
         assert_eq!(c.predicted().len(), 1);
+    }
+
+    #[test]
+    fn a_start_a_hair_outside_a_bound_still_drives() {
+        // The paper's experiment starts on x = 0, its bound: an estimate 1 mm behind it must
+        // not read as "no passable side" (the position bounds are soft in the NMPC).
+        let mut c = Controller::new(NmpcConfig::default());
+        for pose in [State::new(-0.001, 0.0, 0.0), State::new(-0.03, 0.0, 0.0), State::new(0.5, -2.01, 0.0)] {
+            c.reset();
+            let cmd = c.step(pose, &[]);
+            assert!(matches!(cmd.status, SolverStatus::Solved | SolverStatus::Acceptable), "{pose:?}: {cmd:?}");
+            assert!(cmd.control.v > 0.05 || cmd.control.omega.abs() > 0.1, "{pose:?}: {cmd:?}");
+        }
     }
 
     #[test]

@@ -88,7 +88,13 @@ fn run(rt: &mut Runtime, cfg: NmpcConfig) -> Result<Exit, IpcError> {
             match cmd.status {
                 SolverStatus::Solved | SolverStatus::Acceptable => tracing::info!(status = %cmd.status, "moving"),
                 SolverStatus::GoalReached => tracing::info!("goal reached"),
-                _ => tracing::warn!(status = %cmd.status, "stop: {}", cmd.message),
+                _ => {
+                    // Where the robot believed it was and what it avoided: a halt must be
+                    // explainable from the journal alone.
+                    let at = ctl.predicted().first().map(|p| format!("({:.3}, {:.3}, {:.3})", p.x, p.y, p.theta));
+                    let at = at.unwrap_or_else(|| "unknown".into());
+                    tracing::warn!(status = %cmd.status, obstacles = obstacles.len(), "stop at {at}: {}", cmd.message)
+                }
             }
         }
         last_status = Some(cmd.status);

@@ -116,6 +116,19 @@ impl Bounds {
         v
     }
 
+    /// These bounds grown to contain `(x, y)`: the workspace a path from there may use. A
+    /// robot a hair outside a bound (an estimate at the experiment's start on x = 0) must
+    /// still have a path back in; the NMPC's position bounds are soft and lead it there.
+    pub fn including(&self, x: f64, y: f64) -> Bounds {
+        Bounds {
+            x_min: self.x_min.min(x),
+            x_max: self.x_max.max(x),
+            y_min: self.y_min.min(y),
+            y_max: self.y_max.max(y),
+            ..*self
+        }
+    }
+
     pub fn clamp_control(&self, u: Control) -> Control {
         Control::new(u.v.clamp(-self.v_max, self.v_max), u.omega.clamp(-self.omega_max, self.omega_max))
     }
