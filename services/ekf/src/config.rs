@@ -23,6 +23,8 @@ pub struct EkfConfig {
     pub robot_state: RobotStateSource,
     /// The robot's start pose in the world frame: x (m), y (m), yaw (deg).
     pub start: [f64; 3],
+    /// How well the start position is known (m, σ): where the robot was put down.
+    pub start_sigma_m: f64,
     /// Where the pose is saved for a restarted EKF to pick up ("" = not saved), and how
     /// old a saved pose may be to be used (s). See `resume.rs`.
     pub resume_file: String,
@@ -54,6 +56,7 @@ impl Default for EkfConfig {
         Self {
             robot_state: RobotStateSource::Fused,
             start: [0.0; 3],
+            start_sigma_m: 0.01,
             resume_file: String::new(),
             resume_max_age_s: 30.0,
             publish_period_ms: 50,
@@ -75,6 +78,7 @@ impl Config for EkfConfig {
             return Err(Invalid::new("publish_period_ms", "must be 1..=100 (at least 10 Hz)"));
         }
         positive("resume_max_age_s", self.resume_max_age_s)?;
+        positive("start_sigma_m", self.start_sigma_m)?;
         if !(self.actuator_lag_s >= 0.0 && self.actuator_lag_s < 2.0) {
             return Err(Invalid::new("actuator_lag_s", "must be 0..2 s"));
         }

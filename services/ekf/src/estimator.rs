@@ -97,8 +97,11 @@ impl Estimator {
     /// `epoch_ns`: the time origin of the tracker's clock (any stamp before the first input).
     pub fn new(cfg: EkfConfig, epoch_ns: u64) -> Self {
         let [x, y, yaw] = cfg.start;
+        let mut filter = RobotFilter::new(x, y, yaw.to_radians(), cfg.filter.clone());
+        filter.p[(PX, PX)] = cfg.start_sigma_m.powi(2);
+        filter.p[(PY, PY)] = cfg.start_sigma_m.powi(2);
         Self {
-            filter: RobotFilter::new(x, y, yaw.to_radians(), cfg.filter.clone()),
+            filter,
             tracker: Tracker::new(cfg.tracker.clone()),
             inputs: Inputs {
                 imu_ns: 0,
@@ -346,7 +349,16 @@ impl Estimator {
                 m.covariance[i * 5 + j] = f.p[(a, b)];
             }
         }
-        m.covariance[2 * 5 + 2] += self.cfg.filter.yaw_rad.powi(2) / self.inputs.offset_count.max(1) as f64;
+        // The heading offset's error δ (σ_yaw² / n, common to every later heading: the filter
+        // cannot see it) turns the whole estimated track about the start, so the pose is off
+        // by δ·(−(y − y0), x − x0, 1), not only in yaw.
+        let offset_var = self.cfg.filter.yaw_rad.powi(2) / self.inputs.offset_count.max(1) as f64;
+        let turn = [-(x[PY] - self.cfg.start[1]), x[PX] - self.cfg.start[0], 1.0];
+        for a in 0..3 {
+            for b in 0..3 {
+                m.covariance[a * 5 + b] += offset_var * turn[a] * turn[b];
+            }
+        }
         if self.cfg.robot_state == RobotStateSource::ImuOnly {
             let b = &self.baseline;
             m.pose.x = b.position[0];
@@ -486,6 +498,24 @@ mod tests {
         let b = estimate(&baseline, end);
         // ½ · 0.01 m/s² · (30 s)² = 4.5 m of drift.
         assert!((b.pose.x - x).abs() > 3.0, "imu only {:?} vs x {x}", b.pose);
+    }
+
+    /// The heading offset is fixed while the robot stands; its error turns everything driven
+    /// since about the start: 3 m along x make it 3 m × δ sideways, correlated with yaw.
+    #[test]
+    fn the_heading_offset_error_is_in_the_position_covariance() {
+        let (est, x) = drive(EkfConfig::default(), 0.0, 20, |_, _| true);
+        let n = est.inputs.offset_count;
+        assert!(n > 0 && x > 2.0, "{n} headings, {x} m");
+        let var = EkfConfig::default().filter.yaw_rad.powi(2) / n as f64;
+        let end = EPOCH + 2000 * 10 * MS;
+        let f = est.filter_at(end);
+        let m = estimate(&est, end);
+        let (dx, dy) = (f.x[PX], f.x[PY]);
+        assert!((m.covariance[6] - f.p[(PY, PY)] - var * dx * dx).abs() < 1e-12, "yy");
+        assert!((m.covariance[7] - f.p[(PY, TH)] - var * dx).abs() < 1e-12, "y-yaw");
+        assert!((m.covariance[0] - f.p[(PX, PX)] - var * dy * dy).abs() < 1e-12, "xx");
+        assert!((m.covariance[12] - f.p[(TH, TH)] - var).abs() < 1e-12, "yaw");
     }
 
     #[test]

@@ -18,6 +18,7 @@ use rand::SeedableRng;
 use rand::rngs::StdRng;
 use safenav_a121::detector::Peak;
 use safenav_base::{BaseConfig, Inputs as GateInputs, applied_message, gate};
+use crate::run::SIM_START_SIGMA_M;
 use safenav_ekf::config::EkfConfig;
 use safenav_ekf::estimator::Estimator;
 use safenav_nmpc::config::NmpcConfig;
@@ -94,7 +95,7 @@ impl Configs {
         // iteration cap bounds a solve here, so a fast run is the same everywhere.
         let mut nmpc = nmpc;
         nmpc.solver.time_limit_ms = 60_000;
-        let ekf = EkfConfig { start: sc.robot.start, ..EkfConfig::default() };
+        let ekf = EkfConfig { start: sc.robot.start, start_sigma_m: SIM_START_SIGMA_M, ..EkfConfig::default() };
         Ok(Self { ekf, nmpc, watchdog: WatchdogConfig::default(), base: BaseConfig::default() })
     }
 }

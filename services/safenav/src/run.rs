@@ -18,6 +18,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+/// The EKF's start-position σ on the simulator, which puts the robot exactly at the
+/// scenario's start (the shipped 1 cm is for a robot put down by hand).
+pub const SIM_START_SIGMA_M: f64 = 0.001;
+
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunArgs {
     /// Scenario name (config/scenarios/NAME.toml) or path of a scenario file.
@@ -365,7 +369,13 @@ fn write_configs(sc: &Scenario, dir: &Path) -> std::io::Result<Configs> {
     // an earlier run.
     let resume = dir.join("ekf-pose.json");
     let _ = std::fs::remove_file(&resume);
-    std::fs::write(&ekf, format!("start = [{x:?}, {y:?}, {yaw:?}]\nresume_file = {:?}\n", resume.to_string_lossy()))?;
+    std::fs::write(
+        &ekf,
+        format!(
+            "start = [{x:?}, {y:?}, {yaw:?}]\nstart_sigma_m = {SIM_START_SIGMA_M:?}\nresume_file = {:?}\n",
+            resume.to_string_lossy()
+        ),
+    )?;
     let nmpc = dir.join("nmpc.toml");
     std::fs::write(&nmpc, crate::nmpc_config::for_scenario(sc))?;
     let (rplidar_text, a121_text) = sc.driver_configs();
