@@ -11,6 +11,7 @@
 
 use crate::record::Record;
 use crate::run::Outcome;
+use crate::run::SIM_START_SIGMA_M;
 use ipc_types::{
     ControlCommand, GroundTruth, Header, Health, ImuSample, Producer, SafetyState, StateEstimate, WatchedInput,
 };
@@ -18,7 +19,6 @@ use rand::SeedableRng;
 use rand::rngs::StdRng;
 use safenav_a121::detector::Peak;
 use safenav_base::{BaseConfig, Inputs as GateInputs, applied_message, gate};
-use crate::run::SIM_START_SIGMA_M;
 use safenav_ekf::config::EkfConfig;
 use safenav_ekf::estimator::Estimator;
 use safenav_nmpc::config::NmpcConfig;
