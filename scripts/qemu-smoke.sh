@@ -121,7 +121,9 @@ EOF
 
 # 4. Two aarch64 processes over iceoryx2 shared memory.
 export SAFENAV_DOMAIN=$DOMAIN
-q "$DIR/standin" --name imu publish --topic imu --rate 50 > "$W/standin.out" 2> "$W/standin.err" &
+# qemu itself in the background, not the q function: $! of a backgrounded function is a
+# subshell, and killing that left the qemu publisher running after the smoke.
+"$QEMU" -L "$SYSROOT" "$DIR/standin" --name imu publish --topic imu --rate 50 > "$W/standin.out" 2> "$W/standin.err" &
 PIDS+=($!)
 if ! q "$DIR/safenav" echo imu -n 5 --timeout 20 --json > "$W/echo.out" 2> "$W/echo.err"; then
   echo "--- standin stderr"; tail -20 "$W/standin.err"; echo "--- echo stderr"; tail -20 "$W/echo.err"
