@@ -341,12 +341,26 @@ mod tests {
     fn a_start_a_hair_outside_a_bound_still_drives() {
         // The paper's experiment starts on x = 0, its bound: an estimate 1 mm behind it must
         // not read as "no passable side" (the position bounds are soft in the NMPC).
+        // With the walls of the systemd test's arena (y = ±1.5, x = −1) as the EKF sends them,
+        // points 0.15 m apart, the old planner halted there: "no passable side around the
+        // obstacles at 0.00 m along the path", CI's failure to the letter.
+        let mut walls = Vec::new();
+        for k in 0..=26 {
+            let x = -1.0 + 0.15 * k as f64;
+            walls.extend([Obstacle::fixed(x, 1.5, 0.075), Obstacle::fixed(x, -1.5, 0.075)]);
+        }
+        walls.extend((0..=20).map(|k| Obstacle::fixed(-1.0, -1.5 + 0.15 * k as f64, 0.075)));
         let mut c = Controller::new(NmpcConfig::default());
-        for pose in [State::new(-0.001, 0.0, 0.0), State::new(-0.03, 0.0, 0.0), State::new(0.5, -2.01, 0.0)] {
-            c.reset();
-            let cmd = c.step(pose, &[]);
-            assert!(matches!(cmd.status, SolverStatus::Solved | SolverStatus::Acceptable), "{pose:?}: {cmd:?}");
-            assert!(cmd.control.v > 0.05 || cmd.control.omega.abs() > 0.1, "{pose:?}: {cmd:?}");
+        let behind = [State::new(-0.001, 0.0, 0.0), State::new(-0.03, 0.0, 0.0)];
+        let beside = State::new(0.5, -2.01, 0.0);
+        for (obstacles, poses) in [(&[][..], &[behind[0], behind[1], beside][..]), (&walls[..], &behind[..])] {
+            for &pose in poses {
+                c.reset();
+                let cmd = c.step(pose, obstacles);
+                let ok = matches!(cmd.status, SolverStatus::Solved | SolverStatus::Acceptable);
+                assert!(ok, "{pose:?}, {} obstacles: {cmd:?}", obstacles.len());
+                assert!(cmd.control.v > 0.05 || cmd.control.omega.abs() > 0.1, "{pose:?}: {cmd:?}");
+            }
         }
     }
 
