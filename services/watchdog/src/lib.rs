@@ -23,7 +23,9 @@
 //! ## Resume
 //! Only when no cause is active any more **and** the NMPC has delivered
 //! `command.resume_after` consecutive fresh, valid, solved commands (default 3). Any bad
-//! command, missed deadline or death restarts the count.
+//! command, missed deadline or death restarts the count. After an invalid command, also not
+//! before `command.invalid_hold_ms` without one: a rogue or corrupt publisher on the topic
+//! keeps the robot stopped, even when it falls quiet for a few of the NMPC's periods.
 //!
 //! ## Health counters
 //! `counters = [stops, resumes, deadline misses, invalid commands]`.
@@ -36,6 +38,7 @@
 //! v_max_mps = 0.15
 //! omega_max_radps = 0.8
 //! resume_after = 3
+//! invalid_hold_ms = 1000
 //! future_tolerance_ms = 5
 //! [estimate]
 //! max_age_ms = 250
@@ -68,12 +71,20 @@ pub struct CommandConfig {
     pub v_max_mps: f64,
     pub omega_max_radps: f64,
     pub resume_after: u32,
+    pub invalid_hold_ms: u64,
     pub future_tolerance_ms: u64,
 }
 
 impl Default for CommandConfig {
     fn default() -> Self {
-        Self { deadline_ms: 100, v_max_mps: 0.15, omega_max_radps: 0.8, resume_after: 3, future_tolerance_ms: 5 }
+        Self {
+            deadline_ms: 100,
+            v_max_mps: 0.15,
+            omega_max_radps: 0.8,
+            resume_after: 3,
+            invalid_hold_ms: 1000,
+            future_tolerance_ms: 5,
+        }
     }
 }
 
@@ -179,6 +190,8 @@ pub struct Watchdog {
     since_ns: u64,
     /// Consecutive fresh, valid, solved commands since the last disturbance.
     fresh: u32,
+    /// When the last invalid command came.
+    last_invalid_ns: Option<u64>,
     stops: u32,
     /// The last disturbance that needs `resume_after` good commands to clear.
     latched: Option<StopReason>,
@@ -197,6 +210,7 @@ impl Watchdog {
             reason: StopReason::Startup,
             since_ns: now_ns,
             fresh: 0,
+            last_invalid_ns: None,
             stops: 0,
             latched: Some(StopReason::Startup),
             command: None,
@@ -232,8 +246,7 @@ impl Watchdog {
             cmd.v_mps.abs() <= c.v_max_mps * (1.0 + 1e-9) && cmd.omega_radps.abs() <= c.omega_max_radps * (1.0 + 1e-9);
         let from_future = cmd.header.stamp_ns > now_ns + tolerance;
         if !within_limits || from_future {
-            self.counters[3] += 1;
-            self.disturb(StopReason::CommandInvalid);
+            self.on_command_rejected(now_ns);
             return;
         }
         self.command = Some((cmd.header.stamp_ns, cmd.valid_until_ns, status));
@@ -249,8 +262,9 @@ impl Watchdog {
     }
 
     /// A command that failed message validation (NaN, unknown code, falling sequence, …).
-    pub fn on_command_rejected(&mut self) {
+    pub fn on_command_rejected(&mut self, now_ns: u64) {
         self.counters[3] += 1;
+        self.last_invalid_ns = Some(now_ns);
         self.disturb(StopReason::CommandInvalid);
     }
 
@@ -332,7 +346,9 @@ impl Watchdog {
             return Some(self.enter_stop(reason, now_ns));
         }
         // Stopped or halted: resume only with no active cause and enough good commands.
-        if active.is_none() && self.fresh >= self.cfg.command.resume_after {
+        let held =
+            self.last_invalid_ns.is_some_and(|t| now_ns.saturating_sub(t) < self.cfg.command.invalid_hold_ms * MS);
+        if active.is_none() && self.fresh >= self.cfg.command.resume_after && !held {
             let was = self.reason;
             let stopped_for_ns = now_ns.saturating_sub(self.since_ns);
             self.mode = SafetyMode::Run;
@@ -495,8 +511,25 @@ mod tests {
     fn rejected_command_stops() {
         let mut w = Watchdog::new(WatchdogConfig::default(), T0);
         let t = feed(&mut w, T0, T0 + MS * 1000);
-        w.on_command_rejected();
+        w.on_command_rejected(t);
         assert!(matches!(w.evaluate(t), Some(Transition::Stopped { reason: StopReason::CommandInvalid, .. })));
+    }
+
+    /// A rogue publisher that falls quiet for a few periods does not let motion resume on
+    /// the NMPC's good commands in between: only a second without invalid ones does.
+    #[test]
+    fn an_invalid_command_holds_the_stop_for_a_while() {
+        let mut w = Watchdog::new(WatchdogConfig::default(), T0);
+        let t = feed(&mut w, T0, T0 + MS * 1000);
+        assert_eq!(w.mode(), SafetyMode::Run);
+        w.on_command(&cmd(t, SolverStatus::Solved, 0.5), t);
+        assert!(matches!(w.evaluate(t), Some(Transition::Stopped { reason: StopReason::CommandInvalid, .. })));
+        // Five good commands, 500 ms: still held.
+        let t = feed(&mut w, t + 100 * MS, t + 600 * MS);
+        assert_eq!(w.mode(), SafetyMode::Stopped);
+        // Past the hold (1 s after the invalid one), the next good command resumes.
+        let t = feed(&mut w, t, t + 600 * MS);
+        assert_eq!(w.mode(), SafetyMode::Run, "at {} ms", (t - T0) / MS);
     }
 
     #[test]

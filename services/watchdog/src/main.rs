@@ -94,7 +94,7 @@ fn run(rt: &mut Runtime, cfg: WatchdogConfig) -> Result<Exit, IpcError> {
                 Ok(r) => {
                     stats.count(&r);
                     if r.rejected > 0 {
-                        wd.on_command_rejected();
+                        wd.on_command_rejected(now);
                     }
                     if r.publisher_died {
                         tracing::warn!("the command publisher died");
