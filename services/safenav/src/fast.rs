@@ -138,6 +138,8 @@ pub fn simulate(
     let mut obstacles = Vec::new();
     let mut latest_estimate: Option<StateEstimate> = None;
     let mut last_motion = None;
+    // The wheel speeds the base set at the previous step: they drive the physics up to now.
+    let mut wheels = [0.0f64; 2];
 
     let (mut s_imu, mut s_lidar, mut s_radar, mut s_est) = (
         Stamper::new(Producer::Imu),
@@ -159,6 +161,19 @@ pub fn simulate(
         let now = EPOCH_NS + tick * PHYSICS_DT_NS;
         let t = (now - EPOCH_NS) as f64 / 1e9;
         let ms = tick * 5; // simulated milliseconds
+
+        // Physics up to now, on what the base decided a step ago: everything stamped `now`
+        // (truth, sensors) sees the robot at `now`, and a command applied now moves the
+        // wheels from now on, as it does on the robot.
+        if tick > 0 {
+            robot.step(&params, wheels, PHYSICS_DT_NS as f64 / 1e9, &mut rng_physics);
+        }
+        snap.t = t;
+        snap.robot = robot.pose;
+        snap.v_mps = robot.v_mps;
+        snap.accel_mps2 = robot.accel_mps2;
+        snap.omega_radps = robot.omega_radps;
+        snap.placed = world.placed(t);
 
         // The controller, every 100 ms on the latest estimate.
         let mut verdict_due = ms.is_multiple_of(20);
@@ -202,7 +217,7 @@ pub fn simulate(
             c.header.seq == motion.command_seq && last_motion.is_none_or(|(_, _, seq)| seq != motion.command_seq)
         });
         let mut a = applied_message(&base_cfg, &motion, first_of.as_ref());
-        let (l, r) = (a.wheel_left_radps, a.wheel_right_radps);
+        wheels = [a.wheel_left_radps, a.wheel_right_radps];
         if ms.is_multiple_of(20) || last_motion != Some((motion.v_mps, motion.omega_radps, motion.command_seq)) {
             last_motion = Some((motion.v_mps, motion.omega_radps, motion.command_seq));
             a.header = Header {
@@ -214,14 +229,6 @@ pub fn simulate(
             rec.applied.push(a);
         }
 
-        // Physics.
-        robot.step(&params, [l, r], PHYSICS_DT_NS as f64 / 1e9, &mut rng_physics);
-        snap.t = t;
-        snap.robot = robot.pose;
-        snap.v_mps = robot.v_mps;
-        snap.accel_mps2 = robot.accel_mps2;
-        snap.omega_radps = robot.omega_radps;
-        snap.placed = world.placed(t);
         // Truth at 50 Hz, and at the moment the goal is reached, so that the record shows it.
         let at_goal =
             (robot.pose.x - goal[0]).hypot(robot.pose.y - goal[1]) < sc.goal.tolerance_m && robot.v_mps.abs() < 0.02;
@@ -325,5 +332,22 @@ mod tests {
         let (a, b) = (run(), run());
         let poses = |r: &Record| r.truth.iter().map(|t| (t.pose.x, t.pose.y)).collect::<Vec<_>>();
         assert_eq!(poses(&a), poses(&b));
+    }
+
+    /// Everything stamped t describes the robot at t: a command applied at t moves the
+    /// wheels from t on, so the truth of that stamp is still at rest and the next is not.
+    /// (Physics had run one step ahead of its stamp: the EKF saw the base answer 5 ms
+    /// before the command, worth 12 in the yaw rate's NEES during turns.)
+    #[test]
+    fn a_command_moves_the_robot_after_its_own_stamp() {
+        let sc = scenario("experiment");
+        let (rec, _) = simulate(&sc, Configs::for_scenario(&sc).unwrap(), 3.0, |_, _| {});
+        let first =
+            rec.applied.iter().find(|a| a.v_mps != 0.0 || a.omega_radps != 0.0).expect("the robot is told to move");
+        let at = first.header.stamp_ns;
+        let truth_at = rec.truth.iter().find(|t| t.header.stamp_ns == at).expect("truth at the command's stamp");
+        assert_eq!((truth_at.speed_mps, truth_at.yaw_rate_radps), (0.0, 0.0), "moved before its command");
+        let next = rec.truth.iter().find(|t| t.header.stamp_ns > at).expect("truth after it");
+        assert!(next.speed_mps > 0.0 || next.yaw_rate_radps != 0.0, "the command moved nothing");
     }
 }

@@ -181,18 +181,24 @@ fn run(rt: &mut Runtime, sc: &Scenario, links: &std::path::Path, faults: &[(Stri
             return CallbackProgression::Continue;
         }
         let t = start.elapsed().as_secs_f64();
+        // A motor controller stops by itself when commands stop coming.
+        let target = |wheels, at: f64, now: f64| if now - at > params.command_timeout_s { [0.0; 2] } else { wheels };
         match applied.receive_latest() {
             Ok((Some(a), r)) => {
                 stats.count(&r);
+                // The wheels had the old speeds until the base applied the new ones (its
+                // stamp, on the same monotonic clock), and the new ones since.
+                let ago = now_ns().saturating_sub(a.header.stamp_ns) as f64 / 1e9;
+                let applied_at = (t - ago).clamp(last_t, t);
+                robot.step(&params, target(wheels, wheels_at, applied_at), applied_at - last_t, &mut rng);
+                last_t = applied_at;
                 wheels = [a.wheel_left_radps, a.wheel_right_radps];
-                wheels_at = t;
+                wheels_at = applied_at;
             }
             Ok((None, r)) => stats.count(&r),
             Err(e) => stats.error(e.to_string()),
         }
-        // A motor controller stops by itself when commands stop coming.
-        let target = if t - wheels_at > params.command_timeout_s { [0.0; 2] } else { wheels };
-        robot.step(&params, target, t - last_t, &mut rng);
+        robot.step(&params, target(wheels, wheels_at, t), t - last_t, &mut rng);
         last_t = t;
         let placed = world.placed(t);
         {
