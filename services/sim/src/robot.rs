@@ -62,9 +62,21 @@ impl Robot {
         if dt <= 0.0 {
             return;
         }
-        let alpha = if p.actuator_lag_s > 0.0 { 1.0 - (-dt / p.actuator_lag_s).exp() } else { 1.0 };
+        // The wheels relax to their targets exponentially over the step: the pose moves on
+        // the step's mean speeds (what a gyro or an odometer averages over it), and the
+        // speeds reported are those at its end. (Integrating on the end speeds made the
+        // robot's heading lead the continuous ramp by half a step: a gyro sample straddling
+        // a command step read 13 of its σ away from the ramp the base really makes.)
+        let (keep, mean_keep) = if p.actuator_lag_s > 0.0 {
+            let keep = (-dt / p.actuator_lag_s).exp();
+            (keep, p.actuator_lag_s / dt * (1.0 - keep))
+        } else {
+            (0.0, 0.0)
+        };
+        let mut mean_wheels = [0.0; 2];
         for k in 0..2 {
-            self.wheels[k] += alpha * (target[k] - self.wheels[k]);
+            mean_wheels[k] = target[k] + (self.wheels[k] - target[k]) * mean_keep;
+            self.wheels[k] = target[k] + (self.wheels[k] - target[k]) * keep;
         }
         // First-order Gauss–Markov slip: stationary σ = slip_sigma, correlation time τ.
         let tau = p.slip_correlation_s;
@@ -74,13 +86,16 @@ impl Robot {
             let n = Normal::new(0.0, drive).map(|d| d.sample(rng)).unwrap_or(0.0);
             self.slip[k] = keep * self.slip[k] + n;
         }
-        let l = self.wheels[0] * (1.0 + self.slip[0]) * p.wheel_radius_m;
-        let r = self.wheels[1] * (1.0 + self.slip[1]) * p.wheel_radius_m;
-        let v = (l + r) / 2.0;
-        let w = (r - l) / p.wheel_base_m;
-        self.accel_mps2 = (v - self.v_mps) / dt;
-        self.v_mps = v;
-        self.omega_radps = w;
+        let body = |wheels: [f64; 2]| {
+            let l = wheels[0] * (1.0 + self.slip[0]) * p.wheel_radius_m;
+            let r = wheels[1] * (1.0 + self.slip[1]) * p.wheel_radius_m;
+            ((l + r) / 2.0, (r - l) / p.wheel_base_m)
+        };
+        let (v, w) = body(mean_wheels);
+        let (v_end, w_end) = body(self.wheels);
+        self.accel_mps2 = (v_end - self.v_mps) / dt;
+        self.v_mps = v_end;
+        self.omega_radps = w_end;
         let yaw = self.pose.yaw;
         if w.abs() < 1e-9 {
             self.pose.x += v * dt * yaw.cos();
@@ -103,6 +118,26 @@ mod tests {
 
     fn exact() -> RobotParams {
         RobotParams { actuator_lag_s: 0.0, slip_sigma: 0.0, ..RobotParams::default() }
+    }
+
+    /// A turn commanded from rest: the wheels' yaw rate relaxes to ω through the lag τ, so
+    /// the heading after T is ω·(T − τ(1 − e^(−T/τ))), in steps of any size.
+    #[test]
+    fn the_heading_integrates_the_wheels_ramp_exactly() {
+        let p = RobotParams { slip_sigma: 0.0, ..RobotParams::default() };
+        let (w, tau) = (0.8, p.actuator_lag_s);
+        let half = p.wheel_base_m / 2.0 * w / p.wheel_radius_m;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(1);
+        for steps in [1, 10, 20] {
+            let mut robot = Robot::default();
+            for _ in 0..steps {
+                robot.step(&p, [-half, half], 0.1 / steps as f64, &mut rng);
+            }
+            let exact = w * (0.1 - tau * (1.0 - (-0.1 / tau).exp()));
+            assert!((robot.pose.yaw - exact).abs() < 1e-9, "{steps} steps: {} vs {exact}", robot.pose.yaw);
+            let end = w * (1.0 - (-0.1 / tau).exp());
+            assert!((robot.omega_radps - end).abs() < 1e-9, "the yaw rate at the end of the step");
+        }
     }
 
     #[test]
