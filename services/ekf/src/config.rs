@@ -89,7 +89,8 @@ impl Config for EkfConfig {
         positive("filter.gyro_radps", self.filter.gyro_radps)?;
         positive("filter.yaw_rad", self.filter.yaw_rad)?;
         positive("filter.command_v_mps", self.filter.command_v_mps)?;
-        positive("filter.command_w_radps", self.filter.command_w_radps)?;
+        positive("filter.yaw_accel", self.filter.yaw_accel)?;
+        positive("filter.yaw_accel_following", self.filter.yaw_accel_following)?;
         positive("filter.accel_bias_walk", self.filter.accel_bias_walk)?;
         positive("filter.gate", self.filter.gate)?;
         positive("tracker.lidar_sigma_m", self.tracker.lidar_sigma_m)?;

@@ -5,7 +5,7 @@
 
 use crate::baseline::ImuDeadReckoning;
 use crate::config::{EkfConfig, RobotStateSource};
-use crate::filter::{A, BAX, BAY, BG, PX, PY, RobotFilter, TH, V, W, wrap, yaw_of};
+use crate::filter::{A, BAX, BAY, BG, PX, PY, RobotFilter, TH, V, W, YawControl, wrap, yaw_of};
 use crate::resume::Snapshot;
 use crate::tracker::{Coverage, Surfaces, Tracker, detect_moving};
 use ipc_types::{
@@ -33,6 +33,8 @@ struct Inputs {
     zero_since_ns: Option<u64>,
     /// The applied command as the wheels follow it (first-order lag).
     command: Option<LaggedCommand>,
+    /// Applied motion (stamp, v, ω) the filter has not reached yet.
+    pending: VecDeque<(u64, [f64; 2])>,
     /// The robot's recent poses (IMU rate), to place each LiDAR return at its own time.
     poses: VecDeque<(u64, Pose2D)>,
     /// The time the robot filter describes (0: no input yet). Every IMU sample and every
@@ -55,6 +57,10 @@ struct LaggedCommand {
 const PREDICT_STEP_NS: u64 = 20_000_000;
 const PREDICT_MAX_NS: u64 = 1_000_000_000;
 
+/// The applied yaw rate is the motion model's control input for this long after the base
+/// last reported it (it reports every 20 ms); past it the yaw rate is a free random walk.
+const CONTROL_MAX_AGE_NS: u64 = 200_000_000;
+
 /// `f` predicted `dt_ns` ahead in steps of at most [`PREDICT_STEP_NS`].
 fn predicted(f: &RobotFilter, dt_ns: u64) -> RobotFilter {
     let mut f = f.clone();
@@ -65,6 +71,62 @@ fn predicted(f: &RobotFilter, dt_ns: u64) -> RobotFilter {
         left -= step;
     }
     f
+}
+
+/// How long an applied motion waits for the filter to reach its stamp before it moves the
+/// filter there itself (two IMU periods: the position keeps integrating the applied speed
+/// when the IMU pauses, a resynchronising link, while the base still reports its motion).
+const APPLIED_HOLD_NS: u64 = 20_000_000;
+
+/// `f`, at `*at`, brought forward to `t`: predicted up to each pending applied motion
+/// reached on the way, which is then taken, and on to `t`.
+fn advance(
+    f: &mut RobotFilter,
+    at: &mut u64,
+    command: &mut Option<LaggedCommand>,
+    pending: &mut VecDeque<(u64, [f64; 2])>,
+    lag_s: f64,
+    t: u64,
+) {
+    while let Some(&(stamp, applied)) = pending.front()
+        && stamp <= t
+    {
+        pending.pop_front();
+        predict_to(f, at, command.as_ref(), stamp);
+        take_applied(f, command, lag_s, stamp.max(*at), applied);
+    }
+    predict_to(f, at, command.as_ref(), t);
+}
+
+/// `f` predicted from `*at` to `t`; the applied yaw rate is its control input while fresh.
+fn predict_to(f: &mut RobotFilter, at: &mut u64, command: Option<&LaggedCommand>, t: u64) {
+    let from = *at;
+    *at = t.max(from);
+    if from == 0 || t <= from {
+        return;
+    }
+    if command.is_none_or(|c| t.saturating_sub(c.at_ns) > CONTROL_MAX_AGE_NS) {
+        f.control = None;
+    }
+    *f = predicted(f, t - from);
+}
+
+/// The applied (v, ω) at `t`: the speed the wheels have reached so far is a measurement of
+/// the speed, and the wheels now steer to the new yaw rate, from where their response is
+/// (from the estimate when the base had been quiet: nothing else says where they are).
+fn take_applied(f: &mut RobotFilter, command: &mut Option<LaggedCommand>, lag_s: f64, t: u64, applied: [f64; 2]) {
+    let c = command.get_or_insert(LaggedCommand { target: applied, value: applied, at_ns: t });
+    let dt = t.saturating_sub(c.at_ns) as f64 / 1e9;
+    let follow = if lag_s > 0.0 { 1.0 - (-dt / lag_s).exp() } else { 1.0 };
+    for k in 0..2 {
+        c.value[k] += follow * (c.target[k] - c.value[k]);
+    }
+    c.at_ns = t;
+    c.target = applied;
+    f.update_command_speed(c.value[0]);
+    let nominal = f.x[W];
+    let u = f.control.unwrap_or(YawControl { target_radps: applied[1], nominal_radps: nominal, lag_s });
+    f.control = Some(u.retargeted(applied[1]));
 }
 
 /// How far back the pose history reaches: more than one LiDAR revolution.
@@ -113,6 +175,7 @@ impl Estimator {
                 moved: false,
                 zero_since_ns: None,
                 command: None,
+                pending: VecDeque::new(),
                 poses: VecDeque::new(),
                 filter_ns: 0,
             },
@@ -215,15 +278,12 @@ impl Estimator {
         }
     }
 
-    /// Predicts the robot filter forward to `t` (inputs a little older than the filter's
-    /// time are taken as of now: one IMU period at most, between two processes' clocks).
+    /// Brings the robot filter forward to `t`, through the applied motion reached on the
+    /// way (inputs a little older than the filter's time are taken as of now: one IMU
+    /// period at most, between two processes' clocks).
     fn propagate_to(&mut self, t: u64) {
-        let from = self.inputs.filter_ns;
-        self.inputs.filter_ns = t.max(from);
-        if from == 0 || t <= from {
-            return;
-        }
-        self.filter = predicted(&self.filter, t - from);
+        let i = &mut self.inputs;
+        advance(&mut self.filter, &mut i.filter_ns, &mut i.command, &mut i.pending, self.cfg.actuator_lag_s, t);
     }
 
     fn remember_pose(&mut self, t: u64) {
@@ -237,23 +297,14 @@ impl Estimator {
         }
     }
 
+    /// The base's applied motion: held until the filter reaches its stamp (at most
+    /// [`APPLIED_HOLD_NS`]), so that an IMU sample stamped a little earlier but handled
+    /// later is still fused before the wheels are told to change.
     pub fn on_applied(&mut self, a: &AppliedMotion) {
         let t = a.header.stamp_ns;
-        self.propagate_to(t);
-        let applied = [a.v_mps, a.omega_radps];
-        let c = self.inputs.command.get_or_insert(LaggedCommand { target: applied, value: applied, at_ns: t });
-        // What the wheels do now: the previous target, followed since the last message.
-        let dt = t.saturating_sub(c.at_ns) as f64 / 1e9;
-        let lag = self.cfg.actuator_lag_s;
-        let follow = if lag > 0.0 { 1.0 - (-dt / lag).exp() } else { 1.0 };
-        for k in 0..2 {
-            c.value[k] += follow * (c.target[k] - c.value[k]);
-        }
-        c.at_ns = t;
-        c.target = applied;
-        let [v, w] = c.value;
-        self.filter.update_command(v, w);
-        self.remember_pose(t);
+        self.inputs.pending.push_back((t, [a.v_mps, a.omega_radps]));
+        self.propagate_to(t.saturating_sub(APPLIED_HOLD_NS));
+        self.remember_pose(self.inputs.filter_ns);
         if a.v_mps == 0.0 && a.omega_radps == 0.0 {
             self.inputs.zero_since_ns.get_or_insert(a.header.stamp_ns);
         } else {
@@ -328,8 +379,10 @@ impl Estimator {
     /// The robot filter predicted from its last input to `now`, so that an estimate
     /// describes the robot at its own stamp.
     fn filter_at(&self, now: u64) -> RobotFilter {
-        let from = self.inputs.filter_ns;
-        if from > 0 && now > from { predicted(&self.filter, now - from) } else { self.filter.clone() }
+        let (mut f, mut at, mut command, mut pending) =
+            (self.filter.clone(), self.inputs.filter_ns, self.inputs.command, self.inputs.pending.clone());
+        advance(&mut f, &mut at, &mut command, &mut pending, self.cfg.actuator_lag_s, now);
+        f
     }
 
     pub fn fill(&self, m: &mut StateEstimate, now: u64) {
@@ -473,6 +526,43 @@ mod tests {
             }
         }
         (est, x)
+    }
+
+    /// A robot standing for 1 s, then told to turn at 0.5 rad/s (its wheels follow through
+    /// the 50 ms lag), with the base reporting every 20 ms, each report handled just before
+    /// the IMU sample of the same stamp (whose gyro reads the mean over the 10 ms before
+    /// it). The gyro is fused at its own time, the base's report waiting for it: no
+    /// reading is an outlier and the published yaw rate follows the ramp. (Taking each
+    /// report at once moved the filter 5 ms past the next gyro reading: mid-ramp the
+    /// readings were 6 σ off and gated.)
+    #[test]
+    fn the_yaw_rate_follows_a_commanded_turn_whatever_arrives_first() {
+        let mut est = Estimator::new(EkfConfig::default(), EPOCH);
+        let (tau, target) = (0.05, 0.5);
+        let heading = |t: f64| if t <= 1.0 { 0.0 } else { target * (t - 1.0 - tau * (1.0 - (-(t - 1.0) / tau).exp())) };
+        let rate = |t: f64| if t <= 1.0 { 0.0 } else { target * (1.0 - (-(t - 1.0) / tau).exp()) };
+        let mut worst = 0.0f64;
+        for k in 0..200u64 {
+            let t = k as f64 * 0.01;
+            let stamp = EPOCH + k * 10 * MS;
+            if k % 2 == 0 {
+                let mut m =
+                    AppliedMotion { omega_radps: if t >= 1.0 { target } else { 0.0 }, ..AppliedMotion::default() };
+                m.header.stamp_ns = stamp;
+                est.on_applied(&m);
+            }
+            let mut s = ImuSample::default();
+            s.header.source_stamp_ns = stamp;
+            s.gyro_radps[2] = if k == 0 { 0.0 } else { (heading(t) - heading(t - 0.01)) / 0.01 };
+            let half = heading(t) / 2.0;
+            s.orientation_wxyz = [half.cos(), 0.0, 0.0, half.sin()];
+            est.on_imu(&s);
+            if t > 1.0 {
+                worst = worst.max((estimate(&est, stamp).yaw_rate_radps - rate(t)).abs());
+            }
+        }
+        assert_eq!(est.filter.outliers, 0, "gyro readings gated");
+        assert!(worst < 0.01, "yaw rate off the ramp by {worst:.4} rad/s");
     }
 
     fn estimate(est: &Estimator, now: u64) -> StateEstimate {

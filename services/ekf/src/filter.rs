@@ -7,8 +7,14 @@
 //! - gyro z = ω + b_g; accelerometer x = a + b_ax; accelerometer y = v·ω + b_ay
 //!   (centripetal);
 //! - yaw from the IMU's fused orientation (wrapped innovation);
-//! - the applied (v, ω) as a pseudo-measurement (the base's output: odometry without
+//! - the applied speed as a pseudo-measurement (the base's output: odometry without
 //!   encoders, loose enough for the wheels' lag and slip);
+//! - the applied yaw rate as the motion model's control input ([`YawControl`]): the wheels
+//!   steer to it through a first-order lag, and the yaw rate changes as that response
+//!   does, plus a small random walk (slip, lag mismatch) that also lets it keep a lasting
+//!   deviation (a pushed robot). Without it the yaw rate was a random walk needing 3 rad/s²
+//!   of noise to follow the base's steps, lagging them, and claiming ±0.2 rad/s 5 ms after
+//!   a gyro sample;
 //! - zero-velocity updates while the applied command has been zero for a while, which also
 //!   makes the gyro and accelerometer biases observable (the command keeps the mean
 //!   acceleration honest while driving).
@@ -45,13 +51,14 @@ pub struct FilterNoise {
     pub gyro_radps: f64,
     /// Yaw of the fused orientation σ (rad).
     pub yaw_rad: f64,
-    /// Applied-motion pseudo-measurement σ: speed (m/s) and yaw rate (rad/s).
+    /// Applied-speed pseudo-measurement σ (m/s).
     pub command_v_mps: f64,
-    pub command_w_radps: f64,
-    /// Process noise: jerk (m/s³), yaw acceleration (rad/s²), gyro bias walk (rad/s/√s),
-    /// accelerometer bias walk (m/s²/√s).
+    /// Process noise: jerk (m/s³); yaw acceleration (rad/s²/√s) with no applied command
+    /// known, and beside it while the wheels follow one (slip, lag mismatch); gyro bias
+    /// walk (rad/s/√s), accelerometer bias walk (m/s²/√s).
     pub jerk: f64,
     pub yaw_accel: f64,
+    pub yaw_accel_following: f64,
     pub bias_walk: f64,
     pub accel_bias_walk: f64,
     /// Floor of the process noise on every state (the paper's Q σ = 0.001).
@@ -67,9 +74,9 @@ impl Default for FilterNoise {
             gyro_radps: 0.14f64.to_radians(),
             yaw_rad: 1.0f64.to_radians(),
             command_v_mps: 0.005,
-            command_w_radps: 0.05,
             jerk: 30.0,
             yaw_accel: 3.0,
+            yaw_accel_following: 0.05,
             bias_walk: 1e-4,
             accel_bias_walk: 1e-4,
             floor: 0.001,
@@ -78,13 +85,64 @@ impl Default for FilterNoise {
     }
 }
 
+/// The motion model's control input: the yaw rate the base told the wheels to make, the
+/// wheels' nominal response to it so far, and their first-order lag (s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct YawControl {
+    pub target_radps: f64,
+    pub nominal_radps: f64,
+    pub lag_s: f64,
+}
+
+impl YawControl {
+    fn keep(&self, dt: f64) -> f64 {
+        if self.lag_s > 0.0 { (-dt / self.lag_s).exp() } else { 0.0 }
+    }
+
+    /// Over `dt`: the nominal response's change, and its integral beyond `nominal · dt`.
+    pub fn ramp(&self, dt: f64) -> (f64, f64) {
+        let gap = self.target_radps - self.nominal_radps;
+        let done = 1.0 - self.keep(dt);
+        (gap * done, gap * (dt - self.lag_s.max(0.0) * done))
+    }
+
+    /// The nominal response `dt` later.
+    pub fn advanced(self, dt: f64) -> Self {
+        Self { nominal_radps: self.nominal_radps + self.ramp(dt).0, ..self }
+    }
+
+    /// A new target from now on, the response continuing from where it is.
+    pub fn retargeted(self, target_radps: f64) -> Self {
+        Self { target_radps, ..self }
+    }
+}
+
+/// The gated measurement channels, each with its run of consecutive rejections.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Channel {
+    Gyro,
+    AccelX,
+    AccelY,
+    Yaw,
+}
+
+/// After this many rejections in a row a channel is not an outlier but a filter that lost
+/// it (a model that no longer fits: a pushed robot, a base lagging more than configured):
+/// the state it measures is let go, so that the next reading is taken.
+pub const REACQUIRE_AFTER: u32 = 10;
+
 #[derive(Debug, Clone)]
 pub struct RobotFilter {
     pub x: State,
     pub p: Cov,
     pub noise: FilterNoise,
+    /// The applied yaw rate the wheels follow, when known (the estimator sets it).
+    pub control: Option<YawControl>,
     /// Innovations rejected by the gate.
     pub outliers: u64,
+    /// Times a channel was reacquired after [`REACQUIRE_AFTER`] rejections in a row.
+    pub reacquired: u64,
+    rejected_in_row: [u32; 4],
 }
 
 /// One scalar measurement: value, model, Jacobian, variance, and whether it is an angle.
@@ -99,6 +157,18 @@ pub struct Scalar {
     pub gated: bool,
 }
 
+impl Channel {
+    /// The state that a run of rejections on this channel lets go.
+    fn state(self) -> usize {
+        match self {
+            Channel::Gyro => W,
+            Channel::AccelX => A,
+            Channel::AccelY => BAY,
+            Channel::Yaw => TH,
+        }
+    }
+}
+
 impl RobotFilter {
     pub fn new(px: f64, py: f64, yaw: f64, noise: FilterNoise) -> Self {
         let mut x = State::zeros();
@@ -106,16 +176,20 @@ impl RobotFilter {
         x[PY] = py;
         x[TH] = yaw;
         let p = Cov::from_diagonal(&SVector::from([1e-4, 1e-4, 1e-3, 1e-4, 1e-2, 1e-2, 1e-4, 1e-3, 1e-3]));
-        Self { x, p, noise, outliers: 0 }
+        Self { x, p, noise, control: None, outliers: 0, reacquired: 0, rejected_in_row: [0; 4] }
     }
 
-    /// The motion model over `dt` and its Jacobian.
-    pub fn transition(x: &State, dt: f64) -> (State, Cov) {
+    /// The motion model over `dt` and its Jacobian. With a control input the yaw rate
+    /// changes as the wheels' nominal response does, and the heading takes that ramp's
+    /// exact integral (the change is known, so the Jacobian is the free model's).
+    pub fn transition(x: &State, dt: f64, control: Option<YawControl>) -> (State, Cov) {
         let (s, c) = x[TH].sin_cos();
+        let (dw, turn) = control.map_or((0.0, 0.0), |u| u.ramp(dt));
         let mut n = *x;
         n[PX] += x[V] * c * dt;
         n[PY] += x[V] * s * dt;
-        n[TH] = wrap(x[TH] + x[W] * dt);
+        n[TH] = wrap(x[TH] + x[W] * dt + turn);
+        n[W] += dw;
         n[V] += x[A] * dt;
         let mut f = Cov::identity();
         f[(PX, TH)] = -x[V] * s * dt;
@@ -131,16 +205,18 @@ impl RobotFilter {
         if !(dt > 0.0 && dt < 1.0) {
             return;
         }
-        let (n, f) = Self::transition(&self.x, dt);
+        let (n, f) = Self::transition(&self.x, dt, self.control);
         let q = &self.noise;
         let fl = q.floor * q.floor * dt;
         let mut qd = SVector::<f64, N>::from_element(fl);
         qd[A] += q.jerk * q.jerk * dt;
-        qd[W] += q.yaw_accel * q.yaw_accel * dt;
+        let yaw_accel = if self.control.is_some() { q.yaw_accel_following } else { q.yaw_accel };
+        qd[W] += yaw_accel * yaw_accel * dt;
         qd[BG] += q.bias_walk * q.bias_walk * dt;
         qd[BAX] += q.accel_bias_walk * q.accel_bias_walk * dt;
         qd[BAY] += q.accel_bias_walk * q.accel_bias_walk * dt;
         self.x = n;
+        self.control = self.control.map(|u| u.advanced(dt));
         self.p = f * self.p * f.transpose() + Cov::from_diagonal(&qd);
         self.symmetrize();
     }
@@ -151,18 +227,41 @@ impl RobotFilter {
 
     /// Joseph-form scalar update; false when gated out.
     pub fn update(&mut self, m: Scalar) -> bool {
+        self.update_on(None, m)
+    }
+
+    /// [`Self::update`] of a measurement from `channel`: after [`REACQUIRE_AFTER`] gated
+    /// rejections in a row, the state the channel measures takes the innovation into its
+    /// variance, and the reading is used.
+    fn update_on(&mut self, channel: Option<Channel>, m: Scalar) -> bool {
         let mut y = m.z - m.h;
         if m.angle {
             y = wrap(y);
         }
-        let ph = self.p * m.jac;
-        let s = m.jac.dot(&ph) + m.r;
+        let mut ph = self.p * m.jac;
+        let mut s = m.jac.dot(&ph) + m.r;
         if !(s.is_finite() && s > 0.0 && y.is_finite()) {
             return false;
         }
         if m.gated && y * y / s > self.noise.gate {
-            self.outliers += 1;
-            return false;
+            let Some(ch) = channel else {
+                self.outliers += 1;
+                return false;
+            };
+            let run = &mut self.rejected_in_row[ch as usize];
+            if *run < REACQUIRE_AFTER {
+                *run += 1;
+                self.outliers += 1;
+                return false;
+            }
+            let i = ch.state();
+            self.p[(i, i)] += y * y;
+            self.reacquired += 1;
+            ph = self.p * m.jac;
+            s = m.jac.dot(&ph) + m.r;
+        }
+        if let Some(ch) = channel {
+            self.rejected_in_row[ch as usize] = 0;
         }
         let k = ph / s;
         self.x += k * y;
@@ -181,38 +280,47 @@ impl RobotFilter {
 
     pub fn update_gyro(&mut self, gz: f64) -> bool {
         let r = self.noise.gyro_radps.powi(2);
-        self.update(Scalar {
-            z: gz,
-            h: self.x[W] + self.x[BG],
-            jac: Self::unit(W) + Self::unit(BG),
-            r,
-            angle: false,
-            gated: true,
-        })
+        self.update_on(
+            Some(Channel::Gyro),
+            Scalar {
+                z: gz,
+                h: self.x[W] + self.x[BG],
+                jac: Self::unit(W) + Self::unit(BG),
+                r,
+                angle: false,
+                gated: true,
+            },
+        )
     }
 
     pub fn update_accel(&mut self, ax: f64, ay: f64) -> (bool, bool) {
         let r = self.noise.accel_mps2.powi(2);
         let jac = Self::unit(A) + Self::unit(BAX);
-        let okx = self.update(Scalar { z: ax, h: self.x[A] + self.x[BAX], jac, r, angle: false, gated: true });
+        let okx = self.update_on(
+            Some(Channel::AccelX),
+            Scalar { z: ax, h: self.x[A] + self.x[BAX], jac, r, angle: false, gated: true },
+        );
         let mut jac = Self::unit(BAY);
         jac[V] = self.x[W];
         jac[W] = self.x[V];
         let h = self.x[V] * self.x[W] + self.x[BAY];
-        let oky = self.update(Scalar { z: ay, h, jac, r, angle: false, gated: true });
+        let oky = self.update_on(Some(Channel::AccelY), Scalar { z: ay, h, jac, r, angle: false, gated: true });
         (okx, oky)
     }
 
     pub fn update_yaw(&mut self, yaw: f64) -> bool {
         let r = self.noise.yaw_rad.powi(2);
-        self.update(Scalar { z: yaw, h: self.x[TH], jac: Self::unit(TH), r, angle: true, gated: true })
+        self.update_on(
+            Some(Channel::Yaw),
+            Scalar { z: yaw, h: self.x[TH], jac: Self::unit(TH), r, angle: true, gated: true },
+        )
     }
 
-    pub fn update_command(&mut self, v: f64, w: f64) -> (bool, bool) {
-        let (rv, rw) = (self.noise.command_v_mps.powi(2), self.noise.command_w_radps.powi(2));
-        let a = self.update(Scalar { z: v, h: self.x[V], jac: Self::unit(V), r: rv, angle: false, gated: false });
-        let b = self.update(Scalar { z: w, h: self.x[W], jac: Self::unit(W), r: rw, angle: false, gated: false });
-        (a, b)
+    /// The applied speed, seen through the wheels' lag, as a measurement of the speed (the
+    /// applied yaw rate is the model's control input instead: [`Self::control`]).
+    pub fn update_command_speed(&mut self, v: f64) -> bool {
+        let r = self.noise.command_v_mps.powi(2);
+        self.update(Scalar { z: v, h: self.x[V], jac: Self::unit(V), r, angle: false, gated: false })
     }
 
     /// Whether an IMU sample agrees that the robot stands: bias-corrected accelerations and
@@ -249,17 +357,24 @@ mod tests {
     fn transition_jacobian_matches_finite_differences() {
         let x = State::from([1.0, -0.5, 0.7, 0.12, 0.05, 0.3, 0.01, 0.02, -0.01]);
         let dt = 0.01;
-        let (_, f) = RobotFilter::transition(&x, dt);
-        for j in 0..N {
-            let mut xp = x;
-            let mut xm = x;
-            xp[j] += 1e-6;
-            xm[j] -= 1e-6;
-            let (fp, _) = RobotFilter::transition(&xp, dt);
-            let (fm, _) = RobotFilter::transition(&xm, dt);
-            for i in 0..N {
-                let num = (fp[i] - fm[i]) / 2e-6;
-                assert!((num - f[(i, j)]).abs() < 1e-6, "dF[{i},{j}] = {} vs {num}", f[(i, j)]);
+        let controls = [
+            None,
+            Some(YawControl { target_radps: -0.4, nominal_radps: 0.1, lag_s: 0.05 }),
+            Some(YawControl { target_radps: 0.2, nominal_radps: 0.0, lag_s: 0.0 }),
+        ];
+        for control in controls {
+            let (_, f) = RobotFilter::transition(&x, dt, control);
+            for j in 0..N {
+                let mut xp = x;
+                let mut xm = x;
+                xp[j] += 1e-6;
+                xm[j] -= 1e-6;
+                let (fp, _) = RobotFilter::transition(&xp, dt, control);
+                let (fm, _) = RobotFilter::transition(&xm, dt, control);
+                for i in 0..N {
+                    let num = (fp[i] - fm[i]) / 2e-6;
+                    assert!((num - f[(i, j)]).abs() < 1e-6, "{control:?}: dF[{i},{j}] = {} vs {num}", f[(i, j)]);
+                }
             }
         }
     }
@@ -267,16 +382,78 @@ mod tests {
     #[test]
     fn straight_drive_on_commands_and_imu_tracks_truth() {
         let mut f = RobotFilter::new(0.0, 0.0, 0.0, FilterNoise::default());
+        f.control = Some(YawControl { target_radps: 0.0, nominal_radps: 0.0, lag_s: 0.05 });
         let dt = 0.01;
         for _ in 0..1000 {
             f.predict(dt);
             f.update_gyro(0.0);
             f.update_accel(0.0, 0.0);
             f.update_yaw(0.0);
-            f.update_command(0.15, 0.0);
+            f.update_command_speed(0.15);
         }
         assert!((f.x[PX] - 1.5).abs() < 0.05, "{}", f.x[PX]);
         assert!(f.x[PY].abs() < 1e-6 && (f.x[V] - 0.15).abs() < 0.005);
+        assert!(f.healthy());
+    }
+
+    /// The wheels answer a yaw-rate step through their 50 ms lag; the gyro samples the
+    /// ramp at 100 Hz. Between samples (where estimates are published) the commanded
+    /// model follows the ramp and knows how well; the random walk lags it while claiming
+    /// a σ of a fifth of a rad/s.
+    #[test]
+    fn the_yaw_rate_follows_a_commanded_step_between_gyro_samples() {
+        let lag = 0.05;
+        let truth = |t: f64| if t < 1.0 { 0.0 } else { 0.6 * (1.0 - (-(t - 1.0) / lag).exp()) };
+        let run = |commanded: bool| {
+            let mut f = RobotFilter::new(0.0, 0.0, 0.0, FilterNoise::default());
+            f.control = commanded.then_some(YawControl { target_radps: 0.0, nominal_radps: 0.0, lag_s: lag });
+            let (mut worst_err, mut worst_sigma) = (0.0f64, 0.0f64);
+            for k in 1..=150 {
+                let t = k as f64 * 0.01;
+                if k == 101 {
+                    // The step at 1 s, as the base applies it.
+                    f.control = f.control.map(|u| u.retargeted(0.6));
+                }
+                f.predict(0.01);
+                assert!(f.update_gyro(truth(t)), "gyro sample at {t:.2} s rejected");
+                // An estimate published 5 ms after the sample.
+                let mut ahead = f.clone();
+                ahead.predict(0.005);
+                if t > 1.0 {
+                    worst_err = worst_err.max((ahead.x[W] - truth(t + 0.005)).abs());
+                    worst_sigma = worst_sigma.max(ahead.p[(W, W)].sqrt());
+                }
+            }
+            (worst_err, worst_sigma)
+        };
+        let (err, sigma) = run(true);
+        // σ: mostly the gyro bias, not yet told apart from the yaw rate (no rest here).
+        assert!(err < 0.01 && sigma < 0.02, "commanded model: error {err:.4}, σ {sigma:.4}");
+        let (err_free, sigma_free) = run(false);
+        assert!(err_free > 2.0 * err && sigma_free > 0.1, "random walk: error {err_free:.4}, σ {sigma_free:.4}");
+    }
+
+    /// A robot turning although the base says it should not (pushed, or a base slower than
+    /// configured): the gyro's first readings are outliers, then the filter lets go of its
+    /// yaw rate and takes them.
+    #[test]
+    fn a_gyro_that_keeps_disagreeing_is_reacquired() {
+        let mut f = RobotFilter::new(0.0, 0.0, 0.0, FilterNoise::default());
+        f.control = Some(YawControl { target_radps: 0.0, nominal_radps: 0.0, lag_s: 0.05 });
+        for _ in 0..100 {
+            f.predict(0.01);
+            f.update_gyro(0.0);
+        }
+        let mut taken_at = None;
+        for k in 0..30 {
+            f.predict(0.01);
+            if f.update_gyro(0.5) && taken_at.is_none() {
+                taken_at = Some(k);
+            }
+        }
+        assert_eq!(taken_at, Some(REACQUIRE_AFTER as usize), "outliers first, then reacquired");
+        assert_eq!(f.reacquired, 1);
+        assert!((f.x[W] + f.x[BG] - 0.5).abs() < 0.01, "ω {} + bias {}", f.x[W], f.x[BG]);
         assert!(f.healthy());
     }
 
