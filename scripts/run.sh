@@ -6,4 +6,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release --workspace --bins
+# The report includes the EKF's Monte-Carlo consistency test (20 fast runs, ~10 s).
+export SAFENAV_CONSISTENCY_RUNS="${SAFENAV_CONSISTENCY_RUNS:-20}"
 exec target/release/safenav run "$@"

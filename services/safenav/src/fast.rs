@@ -11,7 +11,6 @@
 
 use crate::record::Record;
 use crate::run::Outcome;
-use crate::run::SIM_START_SIGMA_M;
 use ipc_types::{
     ControlCommand, GroundTruth, Header, Health, ImuSample, Producer, SafetyState, StateEstimate, WatchedInput,
 };
@@ -95,7 +94,11 @@ impl Configs {
         // iteration cap bounds a solve here, so a fast run is the same everywhere.
         let mut nmpc = nmpc;
         nmpc.solver.time_limit_ms = 60_000;
-        let ekf = EkfConfig { start: sc.robot.start, start_sigma_m: SIM_START_SIGMA_M, ..EkfConfig::default() };
+        let ekf: EkfConfig = safenav_runtime::config::parse(
+            &crate::run::sim_ekf_toml(sc),
+            std::path::Path::new("(simulated base) ekf.toml"),
+        )
+        .map_err(|e| e.to_string())?;
         Ok(Self { ekf, nmpc, watchdog: WatchdogConfig::default(), base: BaseConfig::default() })
     }
 }

@@ -795,6 +795,7 @@ pub fn run(args: &FaultsArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::e
             timeout: Some(planned.duration_s),
             fast: false,
             inject: planned.faults.clone(),
+            consistency_runs: 0,
             domain: Some(format!("flt{}r{k}", std::process::id())),
         };
         let done = crate::run::execute(&run_args, shutdown)?;

@@ -8,6 +8,7 @@
 //! unavailable.
 
 mod checks;
+mod consistency;
 mod emulate;
 mod evaluate;
 mod fast;
@@ -110,6 +111,11 @@ enum Command {
     /// files). Writes faults.json and faults.md in the out folder. Exit 0: every fault
     /// survived and nothing lost; 1: anything lost; 78: bad arguments or scenario.
     Faults(faults::FaultsArgs),
+    /// The EKF's Monte-Carlo consistency test: the scenario in fast mode under N noise
+    /// seeds, the NEES at each 100 ms step averaged over the runs against its 95 % χ² band
+    /// (pose, whole state, each component). Writes consistency.json, consistency.md and
+    /// nees_mc.png. Exit 0: pose and state consistent; 1: not; 78: bad scenario.
+    Consistency(consistency::ConsistencyArgs),
     /// Run the EKF and the NMPC again on a run folder's recorded sensor data
     /// (deterministic, open loop: the recorded path) and make its report again, with how
     /// far the replayed estimates and commands are from the recorded ones.
@@ -165,6 +171,7 @@ fn run(cli: Cli) -> Result<i32, Box<dyn std::error::Error>> {
         Command::Run(args) => run::run(&args, &shutdown),
         Command::Faults(args) => faults::run(&args, &shutdown),
         Command::Replay(args) => replay::run(&args),
+        Command::Consistency(args) => consistency::run(&args),
         Command::Nmpc(NmpcCommand::Solve { instance, deployed, json }) => {
             let text = match std::fs::read_to_string(&instance) {
                 Ok(t) => t,

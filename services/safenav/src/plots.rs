@@ -738,6 +738,54 @@ fn solve_times(d: &Data, root: &Area<'_>) -> Result<Drawn, Box<dyn std::error::E
     Ok(Drawn::Yes)
 }
 
+// ---------------------------------------------------------------------------------------
+// Monte-Carlo consistency (`safenav consistency`)
+// ---------------------------------------------------------------------------------------
+
+/// The run-averaged NEES over time, pose above and whole state below, each with its 95 %
+/// band and its expected value (the dof).
+pub fn monte_carlo_nees(mc: &crate::consistency::MonteCarlo, step_s: f64, path: &Path) -> Result<(), PlotError> {
+    register_font()?;
+    let (w, h) = (1100u32, 800u32);
+    let file = "nees_mc.png";
+    let mut buf = vec![0u8; w as usize * h as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        let draw = || -> DrawResult {
+            root.fill(&WHITE)?;
+            let panels = root.split_evenly((2, 1));
+            let t: Vec<f64> = mc.steps.iter().map(|&k| f64::from(k) * step_s).collect();
+            let t_end = t.last().copied().unwrap_or(1.0).max(1.0);
+            for (area, (name, v)) in
+                panels.iter().zip([("pose (x, y, yaw)", &mc.pose), ("state (x, y, yaw, v, ω)", &mc.state)])
+            {
+                let y = bounds(v.series.iter().copied().chain([0.0, v.band[1] * 1.2]), 0.05).unwrap_or(0.0..10.0);
+                let caption = format!("NEES of the {name}, mean of {} runs: {}", mc.runs, v.word());
+                let mut chart = time_chart(area, &caption, t_end, headroom(0.0..y.end, 0.25), "NEES")?;
+                let style = REFERENCE.stroke_width(1);
+                for (i, b) in v.band.iter().enumerate() {
+                    let s = chart.draw_series(DashedLineSeries::new([(0.0, *b), (t_end, *b)], 8, 5, style))?;
+                    if i == 0 {
+                        s.label(format!("95 % band {:.2} – {:.2}", v.band[0], v.band[1])).legend(key(style));
+                    }
+                }
+                let style = BLACK.stroke_width(1);
+                chart
+                    .draw_series(DashedLineSeries::new([(0.0, v.dof as f64), (t_end, v.dof as f64)], 3, 4, style))?
+                    .label(format!("expected: {} dof", v.dof))
+                    .legend(key(style));
+                let label = format!("run-averaged NEES (mean {:.2}, {:.0} % inside)", v.mean, 100.0 * v.inside);
+                line(&mut chart, t.iter().copied().zip(v.series.iter().copied()), EKF.stroke_width(2), &label)?;
+                legend(&mut chart, SeriesLabelPosition::UpperRight)?;
+            }
+            root.present()?;
+            Ok(())
+        };
+        draw().map_err(|e| PlotError::Draw { file, what: e.to_string() })?;
+    }
+    write_png(path, &buf, (w, h))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -22,6 +22,35 @@ use std::time::{Duration, Instant};
 /// scenario's start (the shipped 1 cm is for a robot put down by hand).
 pub const SIM_START_SIGMA_M: f64 = 0.001;
 
+/// The process floor on every state for the simulated base (the paper's Q σ is 0.001):
+/// what `safenav consistency` needs beyond the model on this base, measured over 20 seeds
+/// of the experiment (x NEES 1.5 at 1e-4, 0.3 at the paper's value; 1.1 here).
+pub const SIM_FLOOR: f64 = 0.0003;
+
+/// The EKF's config for a run on the simulator: the scenario's start, and the filter tuned
+/// to the simulated base, as one tunes it to a real one (the shipped defaults are loose
+/// for a real base; on this one they are conservative, NEES 1.5 for the pose's 3 dof):
+/// - the applied speed misses the true one by the wheels' slip: σ = slip · v_max / √2
+///   (two wheels, independent);
+/// - the yaw rate strays from the command's response by their differential slip, a
+///   Gauss–Markov process of σ_ω = v_max · slip · √2 / wheel base and correlation time
+///   τ: a random walk of √(2 σ_ω² / τ) rad/s²/√s over short spans;
+/// - the floor [`SIM_FLOOR`].
+pub fn sim_ekf_toml(sc: &Scenario) -> String {
+    let [x, y, yaw] = sc.robot.start;
+    let p = sc.robot_params();
+    let v_max = 0.15;
+    let slip = p.slip_sigma.max(1e-4);
+    let command_v = slip * v_max / 2f64.sqrt();
+    let sigma_w = v_max * slip * 2f64.sqrt() / p.wheel_base_m;
+    let yaw_accel = (2.0 * sigma_w * sigma_w / p.slip_correlation_s.max(1e-3)).sqrt();
+    format!(
+        "start = [{x:?}, {y:?}, {yaw:?}]\nstart_sigma_m = {SIM_START_SIGMA_M:?}\nactuator_lag_s = {:?}\n\n\
+         [filter]\ncommand_v_mps = {command_v:?}\nyaw_accel_following = {yaw_accel:?}\nfloor = {SIM_FLOOR:?}\n",
+        p.actuator_lag_s
+    )
+}
+
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunArgs {
     /// Scenario name (config/scenarios/NAME.toml) or path of a scenario file.
@@ -50,6 +79,11 @@ pub struct RunArgs {
     /// times.
     #[arg(long = "inject", value_name = "KIND:TARGET@T[+D]")]
     pub inject: Vec<crate::inject::Injection>,
+    /// After the run, the EKF's Monte-Carlo consistency test on its scenario (`safenav
+    /// consistency`, fast mode, this many seeds; 0: none) goes into the report with its
+    /// figure nees_mc.png. scripts/run.sh sets 20.
+    #[arg(long, env = "SAFENAV_CONSISTENCY_RUNS", default_value_t = 0)]
+    pub consistency_runs: usize,
     /// The iceoryx2 domain of the stack (default `run<pid>`); `safenav faults` gives each of
     /// its runs its own, so one run's files cannot hide another's leak.
     #[arg(skip)]
@@ -113,7 +147,7 @@ fn sibling(name: &str) -> PathBuf {
     exe.parent().map_or_else(|| PathBuf::from(name), |d| d.join(name))
 }
 
-fn find_scenario(spec: &str) -> Result<PathBuf, String> {
+pub(crate) fn find_scenario(spec: &str) -> Result<PathBuf, String> {
     let direct = PathBuf::from(spec);
     if direct.is_file() {
         return Ok(direct);
@@ -258,6 +292,8 @@ pub fn execute(args: &RunArgs, shutdown: &Shutdown) -> Result<Executed, Box<dyn 
     report["resources_samples"] = json!(probes.samples);
     report["recording"] = crate::recording::for_report(tape.finish(), &out.join("recording.mcap"), &rec);
     report["plots"] = crate::plots::for_report(&scenario, &rec, &out);
+    report["estimation"]["nees"]["monte_carlo"] =
+        crate::consistency::for_report(&scenario, args.consistency_runs, out.as_ref());
     write_report(out.as_ref(), &report)?;
     // Ctrl-C is the user's choice, not a failure; a run that missed its goal is.
     let code = if outcome.interrupted || outcome.reached { exit::OK } else { exit::FAILURE };
@@ -348,6 +384,7 @@ fn run_fast(args: &RunArgs, sc: &Scenario, out: &Path) -> Result<Executed, Box<d
     report["recording"] =
         crate::recording::for_report(crate::recording::write_record(&rec, &recording), &recording, &rec);
     report["plots"] = crate::plots::for_report(sc, &rec, out);
+    report["estimation"]["nees"]["monte_carlo"] = crate::consistency::for_report(sc, args.consistency_runs, out);
     write_report(out, &report)?;
     let code = if outcome.reached { exit::OK } else { exit::FAILURE };
     Ok(Executed { code, report: Some(report), record: Some(rec), out: out.to_path_buf() })
@@ -363,19 +400,12 @@ struct Configs {
 /// Per-run service configs: start pose and goal come from the scenario, and the drivers'
 /// blind sector and radar mounting from its `[sensors]`.
 fn write_configs(sc: &Scenario, dir: &Path) -> std::io::Result<Configs> {
-    let [x, y, yaw] = sc.robot.start;
     let ekf = dir.join("ekf.toml");
     // A restarted EKF resumes from here; a reused run folder must not hand it a pose of
     // an earlier run.
     let resume = dir.join("ekf-pose.json");
     let _ = std::fs::remove_file(&resume);
-    std::fs::write(
-        &ekf,
-        format!(
-            "start = [{x:?}, {y:?}, {yaw:?}]\nstart_sigma_m = {SIM_START_SIGMA_M:?}\nresume_file = {:?}\n",
-            resume.to_string_lossy()
-        ),
-    )?;
+    std::fs::write(&ekf, format!("resume_file = {:?}\n{}", resume.to_string_lossy(), sim_ekf_toml(sc)))?;
     let nmpc = dir.join("nmpc.toml");
     std::fs::write(&nmpc, crate::nmpc_config::for_scenario(sc))?;
     let (rplidar_text, a121_text) = sc.driver_configs();
@@ -947,7 +977,7 @@ fn report_markdown(r: &serde_json::Value) -> String {
     );
     let c = &e["nees"]["state"]["per_component_mean"];
     s += &format!(
-        "| pose NEES (3 dof), 1 Hz mean [95 % band], verdict; per component x, y, yaw, v, ω (1 each) | {} [{} – {}] {}; {}, {}, {}, {}, {} | | – |\n",
+        "| NEES of this run: pose (3 dof), 1 Hz mean [95 % band if the samples were independent; they are not], verdict; per component x, y, yaw, v, ω (1 each) | {} [{} – {}] {}; {}, {}, {}, {}, {} | | – |\n",
         f(&e["nees"]["pose"]["mean_1hz"]),
         f(&e["nees"]["pose"]["band_95_of_mean_1hz"][0]),
         f(&e["nees"]["pose"]["band_95_of_mean_1hz"][1]),
@@ -958,6 +988,25 @@ fn report_markdown(r: &serde_json::Value) -> String {
         f(&c["v"]),
         f(&c["omega"]),
     );
+    let mc = &e["nees"]["monte_carlo"];
+    if mc.is_object() && mc.get("error").is_none() {
+        let row = |v: &serde_json::Value| {
+            format!(
+                "{} [{} – {}], {:.0} % of steps inside, {}",
+                f(&v["mean"]),
+                f(&v["band_95"][0]),
+                f(&v["band_95"][1]),
+                100.0 * v["fraction_inside"].as_f64().unwrap_or(0.0),
+                v["verdict"].as_str().unwrap_or("–")
+            )
+        };
+        s += &format!(
+            "| NEES, Monte Carlo ({} fast runs, run-averaged per 0.1 s step): pose (3 dof); state (5 dof) | {}; {} | | – |\n",
+            mc["runs"],
+            row(&mc["pose"]),
+            row(&mc["state"])
+        );
+    }
     s += &format!("| speed error mean (m/s) | {} | | 0.038 |\n", f(&e["velocity_error_mps"]["mean"]));
     s += &format!(
         "| blind-spot range error mean / SD (m) | EKF {} / {}, LiDAR {} / {} | | EKF 0.25 / 0.11, LiDAR 0.435 / 0.177 |\n",
@@ -1013,11 +1062,11 @@ mod tests {
         let r = build_report(&sc, &rec, &outcome, &Default::default(), &[]);
         let e = &r["estimation"];
         let nees = &e["nees"]["pose"];
-        // Measured over these 30 s: pose NEES mean 1.25 below its band [2.2, 3.9], i.e.
-        // conservative: x and y (NEES 0.07 and 0.22) carry the odometry noise of a real
-        // base, not the emulated one's 1 % slip. The heading is consistent (0.99) since its
-        // rates are applied at their own time (imu_rate_delay_ms); before that it was 3.3,
-        // overconfident, and only the sum of the two errors had looked "consistent".
+        // One run's samples are correlated (the heading offset is one draw for the whole
+        // run), so its band is too narrow to judge by; `consistency::tests` runs the
+        // Monte-Carlo test. Measured over these 30 s: pose NEES 2.50 in [2.31, 3.78]; x 0.89,
+        // y 1.33, yaw 1.70, v 0.55, ω 1.23 (with the shipped, paper-floored tuning the pose
+        // was 1.25, x and y 0.07 and 0.22).
         println!("pose NEES {nees}; per component {}", e["nees"]["state"]["per_component_mean"]);
         assert_ne!(nees["verdict"], "overconfident", "{nees}");
         let yaw = e["nees"]["state"]["per_component_mean"]["yaw"].as_f64().unwrap();
