@@ -81,6 +81,13 @@ pub struct ConstraintConfig {
     /// Within `d_safe` of an obstacle already, require only getting no closer, so that the
     /// robot can move out instead of halting there for good ([`crate::Problem::escape`]).
     pub escape_inside_d_safe: bool,
+    /// Every obstacle is grown by this many σ of the estimated robot position (the largest
+    /// axis of its covariance), by at most `position_margin_max_m`: obstacles are placed
+    /// through the robot's pose, so d_safe kept from the estimate holds for the real robot
+    /// while the estimate is as good as its covariance says. (The paper leaves the
+    /// covariance out of the NMPC.)
+    pub position_sigmas: f64,
+    pub position_margin_max_m: f64,
 }
 
 impl Default for ConstraintConfig {
@@ -95,6 +102,8 @@ impl Default for ConstraintConfig {
             v_max_mps: b.v_max,
             omega_max_radps: b.omega_max,
             escape_inside_d_safe: true,
+            position_sigmas: 2.0,
+            position_margin_max_m: 0.10,
         }
     }
 }
@@ -279,6 +288,8 @@ impl Config for NmpcConfig {
         non_negative("cost.lambda", c.lambda)?;
         let k = &self.constraints;
         non_negative("constraints.d_safe_m", k.d_safe_m)?;
+        in_range("constraints.position_sigmas", k.position_sigmas, 0.0, 10.0)?;
+        in_range("constraints.position_margin_max_m", k.position_margin_max_m, 0.0, 1.0)?;
         positive("constraints.v_max_mps", k.v_max_mps)?;
         positive("constraints.omega_max_radps", k.omega_max_radps)?;
         if c.potential == PotentialKind::Cutoff

@@ -35,12 +35,25 @@ impl Counters {
     }
 }
 
+/// How much every obstacle is grown for the uncertainty of the robot's position: `sigmas`
+/// σ along the largest axis of the estimate's position covariance, at most `max_m`.
+pub fn position_margin(est: &StateEstimate, sigmas: f64, max_m: f64) -> Result<f64, String> {
+    let c = &est.covariance;
+    let (a, b, d) = (c[0], 0.5 * (c[1] + c[5]), c[6]);
+    let largest = 0.5 * (a + d) + (0.25 * (a - d) * (a - d) + b * b).sqrt();
+    if !(largest.is_finite() && a >= 0.0 && d >= 0.0) {
+        return Err(format!("the estimated position covariance is not a covariance ({a}, {b}, {d})"));
+    }
+    Ok((sigmas * largest.max(0.0).sqrt()).min(max_m))
+}
+
 /// The robot's pose and the obstacles (predicted from the estimate's time to `now_ns` with
-/// their velocities) from an estimate, or why it cannot be used.
+/// their velocities, grown by `margin_m`) from an estimate, or why it cannot be used.
 pub fn inputs(
     est: &StateEstimate,
     now_ns: u64,
     max_age_ms: u64,
+    margin: (f64, f64),
     obstacles: &mut Vec<Obstacle>,
 ) -> Result<State, String> {
     obstacles.clear();
@@ -55,12 +68,13 @@ pub fn inputs(
     if !pose.is_finite() {
         return Err("the estimated pose is not finite".into());
     }
+    let grow = position_margin(est, margin.0, margin.1)?;
     let dt = age as f64 / 1e9;
     for t in est.tracks() {
         let o = Obstacle {
             center: [t.position[0] + t.velocity[0] * dt, t.position[1] + t.velocity[1] * dt],
             velocity: t.velocity,
-            radius: t.radius_m,
+            radius: t.radius_m + grow,
         };
         if !o.is_valid() {
             return Err(format!("track {} is not finite", t.id));
@@ -78,10 +92,12 @@ pub fn control_step(
     obstacles: &mut Vec<Obstacle>,
 ) -> Command {
     let max_age = ctl.config().control_loop.estimate_max_age_ms;
+    let k = &ctl.config().constraints;
+    let margin = (k.position_sigmas, k.position_margin_max_m);
     let Some(est) = est else {
         return ctl.no_input(None, "no state estimate yet");
     };
-    match inputs(est, now_ns, max_age, obstacles) {
+    match inputs(est, now_ns, max_age, margin, obstacles) {
         Ok(pose) => ctl.step(pose, obstacles),
         Err(why) => {
             let pose = State::new(est.pose.x, est.pose.y, est.pose.yaw);
@@ -176,10 +192,34 @@ mod tests {
             ..ObstacleTrack::default()
         };
         let mut obs = Vec::new();
-        inputs(&e, now, 250, &mut obs).unwrap();
+        inputs(&e, now, 250, (0.0, 0.0), &mut obs).unwrap();
         assert_eq!(obs.len(), 1);
         assert!((obs[0].center[0] - 2.05).abs() < 1e-12 && (obs[0].center[1] - 0.9).abs() < 1e-12);
         assert_eq!((obs[0].velocity, obs[0].radius), ([0.5, -1.0], 0.2));
+    }
+
+    /// Obstacles grow by 2 σ of the robot's position along its covariance's largest axis,
+    /// at most 10 cm; a covariance that is not one is a stop, said why.
+    #[test]
+    fn obstacles_grow_with_the_uncertainty_of_the_robots_position() {
+        let now = 10_000 * MS;
+        let mut e = estimate(now - 10 * MS);
+        e.track_count = 1;
+        e.tracks[0] = ObstacleTrack { position: [2.0, 0.0], radius_m: 0.2, ..ObstacleTrack::default() };
+        // σ 1 cm across, 3 mm along: the largest axis counts.
+        e.covariance[0] = 0.003f64.powi(2);
+        e.covariance[6] = 0.01f64.powi(2);
+        let mut obs = Vec::new();
+        inputs(&e, now, 250, (2.0, 0.1), &mut obs).unwrap();
+        assert!((obs[0].radius - 0.22).abs() < 1e-9, "{}", obs[0].radius);
+        e.covariance[6] = 1.0;
+        inputs(&e, now, 250, (2.0, 0.1), &mut obs).unwrap();
+        assert!((obs[0].radius - 0.3).abs() < 1e-9, "capped: {}", obs[0].radius);
+        e.covariance[0] = f64::NAN;
+        let mut ctl = Controller::new(NmpcConfig::default());
+        let c = control_step(&mut ctl, Some(&e), now, &mut obs);
+        assert_eq!((c.status, c.control.v), (SolverStatus::NoInput, 0.0));
+        assert!(c.message.contains("covariance"), "{}", c.message);
     }
 
     #[test]
