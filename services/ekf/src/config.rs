@@ -93,6 +93,9 @@ impl Config for EkfConfig {
         positive("filter.yaw_accel_following", self.filter.yaw_accel_following)?;
         positive("filter.accel_bias_walk", self.filter.accel_bias_walk)?;
         positive("filter.gate", self.filter.gate)?;
+        if !(self.filter.imu_stamp_sigma_s >= 0.0 && self.filter.imu_stamp_sigma_s <= 0.05) {
+            return Err(Invalid::new("filter.imu_stamp_sigma_s", "must be 0..=0.05 s"));
+        }
         positive("tracker.lidar_sigma_m", self.tracker.lidar_sigma_m)?;
         positive("tracker.radar_sigma_m", self.tracker.radar_sigma_m)?;
         positive("tracker.coast_s", self.tracker.coast_s)?;

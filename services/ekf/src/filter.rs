@@ -65,6 +65,10 @@ pub struct FilterNoise {
     pub floor: f64,
     /// Innovations with NIS above this are outliers (χ², 1 dof; 16 ≈ 4σ).
     pub gate: f64,
+    /// How uncertain an IMU sample's stamp is (s): a UART read and the driver's wake-up.
+    /// While the wheels ramp to a new command, a gyro reading is worth that much less:
+    /// its variance grows by (ω̇ σ)².
+    pub imu_stamp_sigma_s: f64,
 }
 
 impl Default for FilterNoise {
@@ -81,6 +85,7 @@ impl Default for FilterNoise {
             accel_bias_walk: 1e-4,
             floor: 0.001,
             gate: 16.0,
+            imu_stamp_sigma_s: 0.003,
         }
     }
 }
@@ -104,6 +109,11 @@ impl YawControl {
         let gap = self.target_radps - self.nominal_radps;
         let done = 1.0 - self.keep(dt);
         (gap * done, gap * (dt - self.lag_s.max(0.0) * done))
+    }
+
+    /// How fast the nominal response changes now (rad/s²).
+    pub fn rate_of_change(&self) -> f64 {
+        if self.lag_s > 0.0 { (self.target_radps - self.nominal_radps) / self.lag_s } else { 0.0 }
     }
 
     /// The nominal response `dt` later.
@@ -279,7 +289,8 @@ impl RobotFilter {
     }
 
     pub fn update_gyro(&mut self, gz: f64) -> bool {
-        let r = self.noise.gyro_radps.powi(2);
+        let ramp = self.control.map_or(0.0, |u| u.rate_of_change());
+        let r = self.noise.gyro_radps.powi(2) + (ramp * self.noise.imu_stamp_sigma_s).powi(2);
         self.update_on(
             Some(Channel::Gyro),
             Scalar {
@@ -431,6 +442,26 @@ mod tests {
         assert!(err < 0.01 && sigma < 0.02, "commanded model: error {err:.4}, σ {sigma:.4}");
         let (err_free, sigma_free) = run(false);
         assert!(err_free > 2.0 * err && sigma_free > 0.1, "random walk: error {err_free:.4}, σ {sigma_free:.4}");
+    }
+
+    /// Mid-ramp a gyro reading's stamp uncertainty is worth ω̇·σ of yaw rate: the same
+    /// innovation moves the estimate less than when the wheels hold their speed.
+    #[test]
+    fn a_gyro_reading_mid_ramp_weighs_less() {
+        let pull = |target: f64| {
+            let mut f = RobotFilter::new(0.0, 0.0, 0.0, FilterNoise::default());
+            f.control = Some(YawControl { target_radps: 0.0, nominal_radps: 0.0, lag_s: 0.05 });
+            for _ in 0..300 {
+                f.predict(0.01);
+                f.update_gyro(0.0);
+            }
+            f.control = Some(YawControl { target_radps: target, nominal_radps: 0.0, lag_s: 0.05 });
+            let before = f.x[W] + f.x[BG];
+            f.update_gyro(before + 0.01);
+            f.x[W] + f.x[BG] - before
+        };
+        let (steady, ramp) = (pull(0.0), pull(0.8));
+        assert!(steady > 0.002 && ramp < 0.5 * steady, "steady {steady:.4}, mid-ramp {ramp:.4}");
     }
 
     /// A robot turning although the base says it should not (pushed, or a base slower than
