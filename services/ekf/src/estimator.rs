@@ -35,6 +35,8 @@ struct Inputs {
     command: Option<LaggedCommand>,
     /// Applied motion (stamp, v, ω) the filter has not reached yet.
     pending: VecDeque<(u64, [f64; 2])>,
+    /// The latest applied motion's stamp taken in time.
+    applied_ns: u64,
     /// The robot's recent poses (IMU rate), to place each LiDAR return at its own time.
     poses: VecDeque<(u64, Pose2D)>,
     /// The time the robot filter describes (0: no input yet). Every IMU sample and every
@@ -77,6 +79,9 @@ fn predicted(f: &RobotFilter, dt_ns: u64) -> RobotFilter {
 /// filter there itself (two IMU periods: the position keeps integrating the applied speed
 /// when the IMU pauses, a resynchronising link, while the base still reports its motion).
 const APPLIED_HOLD_NS: u64 = 20_000_000;
+
+/// Applied motion is held at most this many deep (two IMU periods hold about two).
+const PENDING_MAX: usize = 16;
 
 /// `f`, at `*at`, brought forward to `t`: predicted up to each pending applied motion
 /// reached on the way, which is then taken, and on to `t`.
@@ -149,6 +154,8 @@ pub struct Estimator {
     epoch_ns: u64,
     /// Times the robot filter was reset for losing positive definiteness.
     pub resets: u64,
+    /// Applied motion taken as of the filter's time: stamped far beyond every other input.
+    pub applied_out_of_time: u64,
     /// The paper's IMU-only integration, run when `robot_state = "imu_only"`.
     pub baseline: ImuDeadReckoning,
     /// Reused buffer for a scan's surfaces.
@@ -176,11 +183,13 @@ impl Estimator {
                 zero_since_ns: None,
                 command: None,
                 pending: VecDeque::new(),
+                applied_ns: 0,
                 poses: VecDeque::new(),
                 filter_ns: 0,
             },
             epoch_ns,
             resets: 0,
+            applied_out_of_time: 0,
             baseline: ImuDeadReckoning::new([x, y]),
             surfaces_scratch: Surfaces::default(),
             cfg,
@@ -302,7 +311,35 @@ impl Estimator {
     /// later is still fused before the wheels are told to change.
     pub fn on_applied(&mut self, a: &AppliedMotion) {
         let t = a.header.stamp_ns;
-        self.inputs.pending.push_back((t, [a.v_mps, a.omega_radps]));
+        let applied = [a.v_mps, a.omega_radps];
+        // Stamped beyond every other input by more than the longest prediction: a clock
+        // gone wrong. Taken as of the filter's time, not followed into the future (the
+        // filter would sit there, every later input taken as of then and the position
+        // frozen), and not held (it would hold back every later one).
+        let latest = self.inputs.imu_ns.max(self.inputs.applied_ns);
+        if latest > 0 && t > latest + PREDICT_MAX_NS {
+            let i = &mut self.inputs;
+            take_applied(&mut self.filter, &mut i.command, self.cfg.actuator_lag_s, i.filter_ns, applied);
+            self.applied_out_of_time += 1;
+            if self.applied_out_of_time.is_power_of_two() {
+                tracing::warn!(
+                    stamp_ns = t,
+                    latest_ns = latest,
+                    count = self.applied_out_of_time,
+                    "applied motion stamped {:.1} s beyond every other input: taken as of now",
+                    (t - latest) as f64 / 1e9
+                );
+            }
+            return;
+        }
+        self.inputs.applied_ns = self.inputs.applied_ns.max(t);
+        self.inputs.pending.push_back((t, applied));
+        // A backstop: the stamps come in order, 20 ms apart.
+        while self.inputs.pending.len() > PENDING_MAX {
+            let Some((_, early)) = self.inputs.pending.pop_front() else { break };
+            let i = &mut self.inputs;
+            take_applied(&mut self.filter, &mut i.command, self.cfg.actuator_lag_s, i.filter_ns, early);
+        }
         self.propagate_to(t.saturating_sub(APPLIED_HOLD_NS));
         self.remember_pose(self.inputs.filter_ns);
         if a.v_mps == 0.0 && a.omega_radps == 0.0 {
@@ -563,6 +600,41 @@ mod tests {
         }
         assert_eq!(est.filter.outliers, 0, "gyro readings gated");
         assert!(worst < 0.01, "yaw rate off the ramp by {worst:.4} rad/s");
+    }
+
+    /// An applied motion stamped 10 s ahead (a base with a broken clock) neither takes the
+    /// filter there nor holds back the ones after it: the position keeps integrating, and
+    /// it is counted. (Followed, it had frozen the position for the rest of the run.)
+    #[test]
+    fn an_applied_motion_from_the_future_holds_nothing_back() {
+        let mut est = Estimator::new(EkfConfig::default(), EPOCH);
+        let mut v = 0.0;
+        for k in 0..300u64 {
+            let stamp = EPOCH + k * 10 * MS;
+            let command = if k >= 100 { 0.15 } else { 0.0 };
+            if k % 2 == 0 {
+                let mut m = AppliedMotion { v_mps: command, ..AppliedMotion::default() };
+                m.header.stamp_ns = if k == 120 { stamp + 10_000 * MS } else { stamp };
+                est.on_applied(&m);
+            }
+            // The wheels follow the command through the base's 50 ms lag.
+            let v_new = v + (command - v) * (1.0 - (-0.01f64 / 0.05).exp());
+            let mut s = ImuSample { orientation_wxyz: [1.0, 0.0, 0.0, 0.0], ..ImuSample::default() };
+            s.header.source_stamp_ns = stamp;
+            s.linear_accel_mps2 = [(v_new - v) / 0.01, 0.0, 0.0];
+            v = v_new;
+            est.on_imu(&s);
+            assert!(est.inputs.pending.len() <= PENDING_MAX);
+        }
+        assert!(est.applied_out_of_time >= 1);
+        let m = estimate(&est, EPOCH + 3000 * MS);
+        // 0.15 m/s from 1 s on, through the 50 ms lag: 0.29 m at 2.99 s.
+        assert!(
+            (m.speed_mps - 0.15).abs() < 0.01 && (m.pose.x - 0.29).abs() < 0.02,
+            "speed {} at x {}",
+            m.speed_mps,
+            m.pose.x
+        );
     }
 
     fn estimate(est: &Estimator, now: u64) -> StateEstimate {
