@@ -318,8 +318,7 @@ impl Estimator {
         // frozen), and not held (it would hold back every later one).
         let latest = self.inputs.imu_ns.max(self.inputs.applied_ns);
         if latest > 0 && t > latest + PREDICT_MAX_NS {
-            let i = &mut self.inputs;
-            take_applied(&mut self.filter, &mut i.command, self.cfg.actuator_lag_s, i.filter_ns, applied);
+            self.take_applied_now(applied);
             self.applied_out_of_time += 1;
             if self.applied_out_of_time.is_power_of_two() {
                 tracing::warn!(
@@ -337,8 +336,7 @@ impl Estimator {
         // A backstop: the stamps come in order, 20 ms apart.
         while self.inputs.pending.len() > PENDING_MAX {
             let Some((_, early)) = self.inputs.pending.pop_front() else { break };
-            let i = &mut self.inputs;
-            take_applied(&mut self.filter, &mut i.command, self.cfg.actuator_lag_s, i.filter_ns, early);
+            self.take_applied_now(early);
         }
         self.propagate_to(t.saturating_sub(APPLIED_HOLD_NS));
         self.remember_pose(self.inputs.filter_ns);
@@ -348,6 +346,12 @@ impl Estimator {
             self.inputs.zero_since_ns = None;
             self.inputs.moved = true;
         }
+    }
+
+    /// An applied motion taken at the filter's time, whatever its stamp.
+    fn take_applied_now(&mut self, applied: [f64; 2]) {
+        let i = &mut self.inputs;
+        take_applied(&mut self.filter, &mut i.command, self.cfg.actuator_lag_s, i.filter_ns, applied);
     }
 
     /// The robot's pose at `t_ns`, from the history (the latest beyond its ends).

@@ -75,21 +75,10 @@ pub fn samples(rec: &Record) -> Vec<Sample> {
         if !since.is_multiple_of(STEP_NS) || out.last().is_some_and(|l| u64::from(l.step) * STEP_NS >= since) {
             continue;
         }
-        let Some(t) = rec.truth_interp(s.header.stamp_ns) else { continue };
-        let e = [
-            s.pose.x - t.pose.x,
-            s.pose.y - t.pose.y,
-            safenav_ekf::filter::wrap(s.pose.yaw - t.pose.yaw),
-            s.speed_mps - t.speed_mps,
-            s.yaw_rate_radps - t.yaw_rate_radps,
-        ];
-        let c = &s.covariance;
-        let pose_cov = [c[0], c[1], c[2], c[5], c[6], c[7], c[10], c[11], c[12]];
-        let (Some(pose), Some(state)) = (evaluate::nees([e[0], e[1], e[2]], &pose_cov), evaluate::nees(e, c)) else {
+        let Some(n) = rec.truth_interp(s.header.stamp_ns).and_then(|t| evaluate::state_nees(s, &t)) else {
             continue;
         };
-        let component = std::array::from_fn(|i| e[i] * e[i] / c[i * 6]);
-        out.push(Sample { step: (since / STEP_NS) as u32, pose, state, component });
+        out.push(Sample { step: (since / STEP_NS) as u32, pose: n.pose, state: n.state, component: n.component });
     }
     out
 }

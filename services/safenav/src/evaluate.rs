@@ -195,6 +195,34 @@ pub fn nees<const N: usize>(err: [f64; N], cov: &[f64]) -> Option<f64> {
     Some(e.dot(&y))
 }
 
+/// One estimate's NEES against the ground truth at its stamp: of the pose (x, y, yaw; 3
+/// dof), of the whole published state (x, y, yaw, v, ω; 5 dof), and of each component.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StateNees {
+    pub pose: f64,
+    pub state: f64,
+    pub component: [f64; 5],
+}
+
+/// [`StateNees`] of `est` against `truth`; `None` when its covariance is not positive
+/// definite.
+pub fn state_nees(est: &ipc_types::StateEstimate, truth: &ipc_types::GroundTruth) -> Option<StateNees> {
+    let e = [
+        est.pose.x - truth.pose.x,
+        est.pose.y - truth.pose.y,
+        safenav_ekf::filter::wrap(est.pose.yaw - truth.pose.yaw),
+        est.speed_mps - truth.speed_mps,
+        est.yaw_rate_radps - truth.yaw_rate_radps,
+    ];
+    let c = &est.covariance;
+    let pose_cov = [c[0], c[1], c[2], c[5], c[6], c[7], c[10], c[11], c[12]];
+    Some(StateNees {
+        pose: nees([e[0], e[1], e[2]], &pose_cov)?,
+        state: nees(e, c)?,
+        component: std::array::from_fn(|i| e[i] * e[i] / c[i * 6]),
+    })
+}
+
 /// The χ² distribution's quantile for `k` degrees of freedom at probability `p`.
 pub fn chi2_quantile(k: f64, p: f64) -> f64 {
     use statrs::distribution::{ChiSquared, ContinuousCDF};

@@ -39,7 +39,8 @@ pub const SIM_FLOOR: f64 = 0.0003;
 pub fn sim_ekf_toml(sc: &Scenario) -> String {
     let [x, y, yaw] = sc.robot.start;
     let p = sc.robot_params();
-    let v_max = 0.15;
+    // The top speed the NMPC holds the robot to (the paper's 0.15 m/s).
+    let v_max = safenav_nmpc::config::ConstraintConfig::default().v_max_mps;
     let slip = p.slip_sigma.max(1e-4);
     let command_v = slip * v_max / 2f64.sqrt();
     let sigma_w = v_max * slip * 2f64.sqrt() / p.wheel_base_m;
@@ -880,27 +881,17 @@ fn nees_report(rec: &Record) -> serde_json::Value {
     let mut component: [Vec<f64>; 5] = Default::default();
     let mut next_s = f64::NEG_INFINITY;
     for s in rec.states.iter().filter(|s| s.stale & stale::ESTIMATE == 0) {
-        let Some(t) = rec.truth_interp(s.header.stamp_ns) else { continue };
-        let e = [
-            s.pose.x - t.pose.x,
-            s.pose.y - t.pose.y,
-            safenav_ekf::filter::wrap(s.pose.yaw - t.pose.yaw),
-            s.speed_mps - t.speed_mps,
-            s.yaw_rate_radps - t.yaw_rate_radps,
-        ];
-        let c = &s.covariance;
-        let pose_cov = [c[0], c[1], c[2], c[5], c[6], c[7], c[10], c[11], c[12]];
-        let (Some(p), Some(n)) = (evaluate::nees([e[0], e[1], e[2]], &pose_cov), evaluate::nees(e, c)) else {
+        let Some(n) = rec.truth_interp(s.header.stamp_ns).and_then(|t| evaluate::state_nees(s, &t)) else {
             continue;
         };
-        pose.push(p);
-        full.push(n);
+        pose.push(n.pose);
+        full.push(n.state);
         for i in 0..5 {
-            component[i].push(e[i] * e[i] / c[i * 6]);
+            component[i].push(n.component[i]);
         }
         let at = rec.secs(s.header.stamp_ns);
         if at >= next_s {
-            pose_1hz.push(p);
+            pose_1hz.push(n.pose);
             next_s = at + 1.0;
         }
     }
