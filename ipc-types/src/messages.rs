@@ -229,13 +229,16 @@ impl RadarDetections {
 // ---------------------------------------------------------------------------------------
 
 /// Capacity of `StateEstimate::tracks`.
-pub const MAX_TRACKS: usize = 32;
+pub const MAX_TRACKS: usize = 64;
 
 code_enum! {
     /// The sensor that last updated a track. `Structure`: not an object but a point of
     /// structure (a wall) the LiDAR saw, remembered while it is in the blanked sector;
-    /// static, its radius half the points' spacing.
-    SensorKind { Lidar = 1, Radar = 2, Structure = 3 }
+    /// static, its radius half the points' spacing. `RadarArc`: a piece of the arc of places
+    /// a radar range no track or wall explains could come from (range-only, not yet
+    /// localised): static, its disc covering that piece of the arc; `id` names the echo's
+    /// hypothesis, shared by all its pieces.
+    SensorKind { Lidar = 1, Radar = 2, Structure = 3, RadarArc = 4 }
 }
 
 /// One tracked obstacle, `world` frame, constant-velocity model.
@@ -270,9 +273,9 @@ pub mod stale {
 }
 
 /// The EKF's robot state and obstacle tracks.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("safenav.StateEstimate.v2")]
+#[type_name("safenav.StateEstimate.v3")]
 pub struct StateEstimate {
     pub header: Header,
     /// `world ← base`.
@@ -295,6 +298,25 @@ pub struct StateEstimate {
     /// Valid entries at the front of `tracks`.
     pub track_count: u32,
     pub tracks: [ObstacleTrack; MAX_TRACKS],
+}
+
+impl Default for StateEstimate {
+    fn default() -> Self {
+        Self {
+            header: Header::default(),
+            pose: Pose2D::default(),
+            velocity_world: [0.0; 2],
+            speed_mps: 0.0,
+            yaw_rate_radps: 0.0,
+            accel_world: [0.0; 2],
+            orientation_wxyz: [0.0; 4],
+            covariance: [0.0; 25],
+            min_range_m: 0.0,
+            stale: 0,
+            track_count: 0,
+            tracks: [ObstacleTrack::default(); MAX_TRACKS],
+        }
+    }
 }
 
 impl StateEstimate {
