@@ -377,6 +377,7 @@ impl Estimator {
             detect_moving(scan, |dt| self.pose_at(t + (dt * 1e9) as u64), &self.tracker.cfg, &mut surfaces);
         self.tracker.update_lidar(&detections, &pose);
         self.tracker.update_structure(&surfaces);
+        self.tracker.clear_seen_free(scan, &pose);
         self.surfaces_scratch = surfaces;
         self.inputs.lidar_coverage = Coverage {
             blind_start: scan.blind_start_rad as f64,
@@ -398,7 +399,7 @@ impl Estimator {
             yaw: pose.yaw + r.mount.yaw,
         };
         let ranges: Vec<f64> = r.peaks().iter().map(|p| p.distance_m).collect();
-        self.tracker.update_radar(&ranges, &sensor, r.fov_rad);
+        self.tracker.update_radar(&ranges, &sensor, r.fov_rad, (r.range_min_m, r.range_max_m));
         self.inputs.radar_ns = t;
     }
 
@@ -489,9 +490,8 @@ impl Estimator {
             .collect();
         tracks.sort_by(|a, b| a.range_m.total_cmp(&b.range_m));
         tracks.truncate(MAX_TRACKS);
-        m.min_range_m = tracks.first().map_or(f64::INFINITY, |t| t.range_m);
-        // Then the nearest points of structure (walls), in the room that is left: the
-        // controller keeps d_safe from them as from any obstacle.
+        // Then the nearest points of structure (walls) and pieces of range-only arcs, in the
+        // room that is left: the controller keeps d_safe from them as from any obstacle.
         let radius = 0.5 * self.tracker.cfg.structure_spacing_m;
         let first_structure = tracks.len();
         tracks.extend(self.tracker.structure.iter().map(|s| ObstacleTrack {
@@ -504,8 +504,31 @@ impl Estimator {
             range_m: (s.p[0] - robot.x).hypot(s.p[1] - robot.y) - radius,
             ..ObstacleTrack::default()
         }));
+        let mut pieces = Vec::new();
+        self.tracker.range_only.pieces(&mut pieces);
+        let publish_range = self.tracker.cfg.range_only.publish_range_m;
+        let within = |a: &&crate::range_only::ArcPiece| {
+            (a.center[0] - robot.x).hypot(a.center[1] - robot.y) - a.radius <= publish_range
+        };
+        tracks.extend(pieces.iter().filter(within).map(|a| ObstacleTrack {
+            id: a.hypothesis,
+            last_sensor: SensorKind::RadarArc.code(),
+            position: a.center,
+            radius_m: a.radius,
+            age_s: (t_now - a.born_s).max(0.0),
+            since_update_s: (t_now - a.supported_s).max(0.0),
+            range_m: (a.center[0] - robot.x).hypot(a.center[1] - robot.y) - a.radius,
+            ..ObstacleTrack::default()
+        }));
         tracks[first_structure..].sort_by(|a, b| a.range_m.total_cmp(&b.range_m));
         tracks.truncate(MAX_TRACKS);
+        // The fused d: to the nearest obstacle the estimate holds, an arc's nearest piece
+        // included (it may be there), walls not (the paper's d is to obstacles).
+        m.min_range_m = tracks
+            .iter()
+            .filter(|t| t.last_sensor != SensorKind::Structure.code())
+            .map(|t| t.range_m)
+            .fold(f64::INFINITY, f64::min);
         m.track_count = tracks.len() as u32;
         m.tracks[..tracks.len()].copy_from_slice(&tracks);
         // The oldest sensor sample this estimate rests on.

@@ -7,6 +7,7 @@
 //! tentative track not seen for `tentative_s`, a confirmed one not updated for `coast_s`,
 //! or `blind_coast_s` while it sits where the LiDAR cannot see (its blanked sector).
 
+use crate::range_only::{Collapsed, Frame, RangeOnly, RangeOnlyConfig};
 use ipc_types::{LidarScan, Pose2D, SensorKind};
 use nalgebra::{Matrix2, Matrix4, SMatrix, Vector2, Vector4};
 
@@ -50,6 +51,9 @@ pub struct TrackerConfig {
     /// spacing breaks a wall seen at a grazing angle into post-sized pieces, and a track
     /// born on one was later held for minutes by the radar's echo off another wall.
     pub birth_range_m: f64,
+    /// Radar echoes that no track and no mapped wall explains: obstacles from their first
+    /// frame, as arcs that the robot's motion shrinks ([`crate::range_only`]).
+    pub range_only: RangeOnlyConfig,
 }
 
 impl Default for TrackerConfig {
@@ -72,6 +76,7 @@ impl Default for TrackerConfig {
             structure_memory_s: 20.0,
             angular_as_structure: true,
             birth_range_m: 3.5,
+            range_only: RangeOnlyConfig::default(),
         }
     }
 }
@@ -205,6 +210,41 @@ pub struct WallRun {
 
 /// How far a wall is assumed to run on into the blanked sector (m).
 const WALL_RUN_M: f64 = 3.0;
+
+/// Structure points up to this far apart (m; twice their spacing) are one wall between.
+const WALL_GAP_M: f64 = 0.35;
+
+/// The nearest point to `sensor` of segment `a`–`b` inside its cone of `fov` (infinite if
+/// none): the foot of the perpendicular if inside, else an end inside or where a cone edge
+/// crosses the segment (distance along a segment is convex).
+fn segment_range_in_cone(a: [f64; 2], b: [f64; 2], sensor: &Pose2D, fov: f64) -> f64 {
+    let o = [sensor.x, sensor.y];
+    let ab = [b[0] - a[0], b[1] - a[1]];
+    let len2 = ab[0] * ab[0] + ab[1] * ab[1];
+    let t = if len2 > 0.0 { (((o[0] - a[0]) * ab[0] + (o[1] - a[1]) * ab[1]) / len2).clamp(0.0, 1.0) } else { 0.0 };
+    let foot = [a[0] + t * ab[0], a[1] + t * ab[1]];
+    let mut best = [foot, a, b]
+        .into_iter()
+        .filter(|p| in_cone(*p, sensor, fov, 0.0))
+        .map(|p| dist(p, o))
+        .fold(f64::INFINITY, f64::min);
+    for side in [-1.0, 1.0] {
+        let ang = sensor.yaw + side * fov / 2.0;
+        let d = [ang.cos(), ang.sin()];
+        // o + s·d = a + u·ab
+        let den = d[0] * ab[1] - d[1] * ab[0];
+        if den.abs() < 1e-12 {
+            continue;
+        }
+        let ao = [a[0] - o[0], a[1] - o[1]];
+        let s_ray = (ao[0] * ab[1] - ao[1] * ab[0]) / den;
+        let u = (ao[0] * d[1] - ao[1] * d[0]) / den;
+        if s_ray > 0.0 && (0.0..=1.0).contains(&u) {
+            best = best.min(s_ray);
+        }
+    }
+    best
+}
 
 /// One return, placed in the world with the robot's pose when it was taken.
 #[derive(Debug, Clone, Copy)]
@@ -522,18 +562,33 @@ pub struct Tracker {
     /// Where the last scan's straight walls run on into the blanked sector, and when.
     wall_runs: Vec<WallRun>,
     wall_runs_s: f64,
+    /// The radar's echoes that nothing else explains, as shrinking arcs.
+    pub range_only: RangeOnly,
     next_id: u32,
     now_s: f64,
 }
 
+/// A range-only obstacle that localised is assumed this round (m) when it becomes a
+/// track: the echo gives its near surface, not its size.
+const RADAR_BORN_RADIUS_M: f64 = 0.1;
+
+/// An echo this close (m) to a confirmed track's surface, in the cone, is that track's
+/// even outside its gate.
+const NEAR_TRACK_M: f64 = 0.25;
+
+/// A particle this close to a confirmed track's surface or to a wall point (m) is what
+/// that track or wall already represents.
+const EXPLAINED_WITHIN_M: f64 = 0.1;
+
 impl Tracker {
     pub fn new(cfg: TrackerConfig) -> Self {
         Self {
-            cfg,
+            cfg: cfg.clone(),
             tracks: Vec::new(),
             structure: Vec::new(),
             wall_runs: Vec::new(),
             wall_runs_s: f64::NEG_INFINITY,
+            range_only: RangeOnly::new(cfg.range_only.clone()),
             next_id: 1,
             now_s: 0.0,
         }
@@ -672,23 +727,116 @@ impl Tracker {
         self.next_id += 1;
     }
 
-    /// Range-only radar peaks from a sensor at `sensor` (world pose) with cone `fov`:
-    /// each peak updates the best-gated confirmed track inside the cone.
-    pub fn update_radar(&mut self, ranges: &[f64], sensor: &Pose2D, fov: f64) -> usize {
+    /// Range-only radar peaks from a sensor at `sensor` (world pose) with cone `fov` and
+    /// measured span `range` (m): each peak updates the best-gated confirmed track inside the
+    /// cone; the peaks that neither a track nor a mapped wall explains feed the range-only
+    /// arcs, and an arc that localised becomes a track. Returns the tracks updated.
+    pub fn update_radar(&mut self, ranges: &[f64], sensor: &Pose2D, fov: f64, range: (f64, f64)) -> usize {
+        let mut unexplained = Vec::with_capacity(ranges.len());
+        let updated = self.assign_radar(ranges, sensor, fov, &mut unexplained);
+        self.update_range_only(&unexplained, sensor, fov, range);
+        updated
+    }
+
+    fn update_range_only(&mut self, unexplained: &[f64], sensor: &Pose2D, fov: f64, range: (f64, f64)) {
+        let origin = [sensor.x, sensor.y];
+        let reach = range.1 + 0.5;
+        // What tracks and walls near the cone already represent.
+        let discs: Vec<([f64; 2], f64)> = self
+            .tracks
+            .iter()
+            .filter(|t| t.confirmed() && dist(t.center(), origin) < reach + t.radius)
+            .map(|t| (t.center(), t.radius + EXPLAINED_WITHIN_M))
+            .chain(
+                self.structure
+                    .iter()
+                    .filter(|p| dist(p.p, origin) < reach && in_cone(p.p, sensor, fov, 0.2))
+                    .map(|p| (p.p, EXPLAINED_WITHIN_M)),
+            )
+            .collect();
+        let explained = |p: [f64; 2]| discs.iter().any(|(c, r)| dist(p, *c) < *r);
+        let frame =
+            Frame { sensor: *sensor, fov_rad: fov, range_min_m: range.0, range_max_m: range.1, ranges: unexplained };
+        let localised = self.range_only.update(self.now_s, &frame, &explained);
+        for c in localised {
+            self.birth_from_radar(&c);
+        }
+    }
+
+    /// A track for a range-only obstacle that localised: its centre one assumed radius
+    /// beyond the surface point, seen from where the sensor was.
+    fn birth_from_radar(&mut self, c: &Collapsed) {
+        let (dx, dy) = (c.surface[0] - c.sensor[0], c.surface[1] - c.sensor[1]);
+        let n = dx.hypot(dy).max(1e-6);
+        let r = RADAR_BORN_RADIUS_M;
+        let center = [c.surface[0] + dx / n * r, c.surface[1] + dy / n * r];
+        let mut p = Matrix4::zeros();
+        let s = c.spread_m.max(0.03);
+        p[(0, 0)] = s * s;
+        p[(1, 1)] = s * s;
+        p[(2, 2)] = 0.3f64.powi(2);
+        p[(3, 3)] = 0.3f64.powi(2);
+        self.tracks.push(Track {
+            id: self.next_id,
+            x: Vector4::new(center[0], center[1], 0.0, 0.0),
+            p,
+            radius: r,
+            last_sensor: SensorKind::Radar,
+            born_s: self.now_s,
+            updated_s: self.now_s,
+            // Never placed by the LiDAR: hidden from the start.
+            lidar_s: f64::NEG_INFINITY,
+            hits: 2,
+        });
+        self.next_id += 1;
+    }
+
+    /// Removes the range-only particles that `scan` (taken from `robot`) shows free: a
+    /// return, or no return within range, at least 0.15 m beyond them, outside the blanked
+    /// sector (widened 2°).
+    pub fn clear_seen_free(&mut self, scan: &LidarScan, robot: &Pose2D) {
+        let pts = scan.points();
+        if pts.is_empty() || self.range_only.particle_count() == 0 {
+            return;
+        }
+        let tol = 1f64.to_radians();
+        let margin = 2f64.to_radians();
+        let (start, width) = (scan.blind_start_rad as f64, scan.blind_width_rad as f64);
+        let max = scan.range_max_m as f64;
+        self.range_only.clear(|p| {
+            let (dx, dy) = (p[0] - robot.x, p[1] - robot.y);
+            let d = dx.hypot(dy);
+            if !(0.2..max).contains(&d) {
+                return false;
+            }
+            let b = (dy.atan2(dx) - robot.yaw).rem_euclid(std::f64::consts::TAU);
+            if width > 0.0 && in_sector(b, start - margin, width + 2.0 * margin) {
+                return false;
+            }
+            let lo = pts.partition_point(|q| (q.angle_rad as f64) < b - tol);
+            let mut seen = false;
+            let mut nearest = f64::INFINITY;
+            for q in pts[lo..].iter().take_while(|q| (q.angle_rad as f64) <= b + tol) {
+                seen = true;
+                if q.range_m.is_finite() {
+                    nearest = nearest.min(q.range_m as f64);
+                }
+            }
+            seen && nearest > d + 0.15
+        });
+    }
+
+    /// Assigns the peaks to tracks (see [`update_radar`](Self::update_radar)); the ones
+    /// left that no wall explains go to `unexplained`.
+    fn assign_radar(&mut self, ranges: &[f64], sensor: &Pose2D, fov: f64, unexplained: &mut Vec<f64>) -> usize {
         let sigma = self.cfg.radar_sigma_m;
         let mut updated = 0;
         let mut taken = vec![false; self.tracks.len()];
         // A range that a wall the LiDAR mapped explains (its nearest point in the cone) is
         // the wall, not a person: it must not drag a track there.
-        let wall = self
-            .structure
-            .iter()
-            .filter(|p| in_cone(p.p, sensor, fov, 0.0))
-            .map(|p| dist(p.p, [sensor.x, sensor.y]))
-            .fold(f64::INFINITY, f64::min)
-            .min(self.wall_run_range(sensor, fov));
+        let wall = self.structure_range(sensor, fov).min(self.wall_run_range(sensor, fov));
         for &rho in ranges {
-            if (rho - wall).abs() < 0.1 {
+            if !rho.is_finite() || (rho - wall).abs() < 0.1 {
                 continue;
             }
             let mut best: Option<(usize, f64)> = None;
@@ -720,9 +868,23 @@ impl Tracker {
                 taken[i] = true;
                 self.correct_range(i, rho, sensor, fov, sigma);
                 updated += 1;
+            } else if !self.near_a_track(rho, sensor, fov) {
+                unexplained.push(rho);
             }
         }
         updated
+    }
+
+    /// Whether a confirmed track in the cone has its surface within
+    /// [`NEAR_TRACK_M`] of range `rho`: an echo the gate refused (a track whose radius or
+    /// place is a little off, a post seen partly) that is still most likely that object. It
+    /// updates nothing, and it starts no range-only arc beside a known obstacle.
+    fn near_a_track(&self, rho: f64, sensor: &Pose2D, fov: f64) -> bool {
+        self.tracks.iter().filter(|t| t.confirmed()).any(|t| {
+            let d = dist(t.center(), [sensor.x, sensor.y]);
+            let half = (t.radius / d.max(1e-6)).min(1.0).asin();
+            in_cone(t.center(), sensor, fov, half + 0.1) && (rho - (d - t.radius)).abs() < NEAR_TRACK_M
+        })
     }
 
     fn correct_range(&mut self, i: usize, rho: f64, sensor: &Pose2D, fov: f64, sigma: f64) {
@@ -767,6 +929,34 @@ impl Tracker {
             self.structure.sort_by(|a, b| b.seen_s.total_cmp(&a.seen_s));
             self.structure.truncate(MAX_STRUCTURE_POINTS);
         }
+    }
+
+    /// The nearest point in the radar's cone of the mapped structure: of its points, and of
+    /// the wall between neighbouring ones (at most [`WALL_GAP_M`] apart), which a wall's
+    /// echo at the cone's edge comes from when no point lies exactly there. Infinite when
+    /// no structure is in the cone.
+    fn structure_range(&self, sensor: &Pose2D, fov: f64) -> f64 {
+        let origin = [sensor.x, sensor.y];
+        let slack = 0.35;
+        let mut near: Vec<(f64, [f64; 2])> = self
+            .structure
+            .iter()
+            .filter(|p| in_cone(p.p, sensor, fov, slack))
+            .map(|p| (crate::filter::wrap((p.p[1] - origin[1]).atan2(p.p[0] - origin[0]) - sensor.yaw), p.p))
+            .collect();
+        near.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut nearest = near
+            .iter()
+            .filter(|(b, _)| b.abs() <= fov / 2.0)
+            .map(|(_, p)| dist(*p, origin))
+            .fold(f64::INFINITY, f64::min);
+        for w in near.windows(2) {
+            let (a, b) = (w[0].1, w[1].1);
+            if dist(a, b) <= WALL_GAP_M {
+                nearest = nearest.min(segment_range_in_cone(a, b, sensor, fov));
+            }
+        }
+        nearest
     }
 
     /// The nearest point in the radar's cone of the walls the last scan saw run into the
@@ -902,7 +1092,7 @@ mod tests {
             let range = ((p[0] - radar.x).hypot(p[1] - radar.y)) - r;
             let bearing = (p[1] - radar.y).atan2(p[0] - radar.x) - radar.yaw;
             if bearing.abs() < fov / 2.0 {
-                tr.update_radar(&[range], &radar, fov);
+                tr.update_radar(&[range], &radar, fov, (0.1, 3.0));
             }
             tr.prune(&robot, &cov);
             let truth = p[0].hypot(p[1]) - r;
@@ -1011,11 +1201,11 @@ mod tests {
         let rho = at[0].hypot(at[1]) - 0.2 - 0.27;
         let mut visible = tracker_with_person(at);
         visible.predict(1.2);
-        assert_eq!(visible.update_radar(&[rho], &radar, fov), 0);
+        assert_eq!(visible.update_radar(&[rho], &radar, fov, (0.1, 3.0)), 0);
         assert!(dist(visible.tracks[0].center(), at) < 0.01);
         let mut hidden = tracker_with_person(at);
         hidden.predict(2.0);
-        assert_eq!(hidden.update_radar(&[rho], &radar, fov), 1, "a hidden track takes ranges within 0.3 m");
+        assert_eq!(hidden.update_radar(&[rho], &radar, fov, (0.1, 3.0)), 1, "a hidden track takes ranges within 0.3 m");
     }
 
     /// A wall seen up to the sector's edge runs on into it: the radar's echo off that
@@ -1033,15 +1223,34 @@ mod tests {
         let surfaces =
             Surfaces { points: Vec::new(), into_sector: vec![WallRun { from: [2.0, 0.0], dir: [0.0, 1.0] }] };
         tr.update_structure(&surfaces);
-        assert_eq!(tr.update_radar(&[wall_echo], &radar, fov), 0, "the wall's echo");
+        assert_eq!(tr.update_radar(&[wall_echo], &radar, fov, (0.1, 3.0)), 0, "the wall's echo");
         let person = 1.13f64.hypot(1.13) - 0.2;
-        assert_eq!(tr.update_radar(&[person + 0.02], &radar, fov), 1, "the person's echo");
+        assert_eq!(tr.update_radar(&[person + 0.02], &radar, fov, (0.1, 3.0)), 1, "the person's echo");
         // Without the wall's run the same echo would have been taken for the person.
         let mut unexplained = tracker_with_person([1.13, 1.13]);
         unexplained.predict(2.0);
         let before = unexplained.tracks[0].center();
-        assert_eq!(unexplained.update_radar(&[person + 0.25], &radar, fov), 1);
+        assert_eq!(unexplained.update_radar(&[person + 0.25], &radar, fov, (0.1, 3.0)), 1);
         assert!(dist(unexplained.tracks[0].center(), before) > 0.05);
+    }
+
+    /// A mapped wall whose nearest point in the cone lies on the cone's edge, between two
+    /// of its structure points: its echo is the wall, and starts no range-only arc.
+    #[test]
+    fn a_mapped_wall_explains_its_echo_at_the_cone_edge() {
+        let radar = Pose2D { x: 0.0, y: 0.0, yaw: std::f64::consts::FRAC_PI_4 };
+        let fov = 65f64.to_radians();
+        // The wall y = 2, mapped every 0.15 m from x = -1 to 3; the cone's left edge
+        // (77.5°) meets it at x = 0.443, 2.05 m away, between two points.
+        let mut tr = Tracker::new(TrackerConfig::default());
+        let points: Vec<[f64; 2]> = (0..27).map(|k| [-1.0 + 0.15 * k as f64 + 0.07, 2.0]).collect();
+        tr.update_structure(&Surfaces { points, into_sector: Vec::new() });
+        let echo = 2.0 / 77.5f64.to_radians().sin();
+        assert_eq!(tr.update_radar(&[echo], &radar, fov, (0.1, 3.0)), 0);
+        assert_eq!(tr.range_only.particle_count(), 0, "the wall's echo started an arc");
+        // Something else at 1.2 m is not the wall.
+        tr.update_radar(&[1.2], &radar, fov, (0.1, 3.0));
+        assert!(tr.range_only.particle_count() > 0);
     }
 
     #[test]
