@@ -48,7 +48,16 @@ pub struct Controller {
     stalls: u32,
     guess: Vec<Control>,
     predicted: Vec<State>,
+    /// The turn on the spot under way to look at what only the radar ranges (rad turned
+    /// so far, direction), `None` when not looking.
+    looking: Option<(f64, f64)>,
 }
+
+/// Yaw rate of a turn on the spot to look (rad/s).
+pub const LOOK_RATE_RADPS: f64 = 0.4;
+/// Most a look turns before the halt is accepted (rad): far enough to bring the whole
+/// blanked quadrant into the LiDAR's view from either side.
+pub const LOOK_MAX_RAD: f64 = std::f64::consts::PI;
 
 impl Controller {
     pub fn new(cfg: NmpcConfig) -> Self {
@@ -75,6 +84,7 @@ impl Controller {
             stalls: 0,
             guess: Vec::with_capacity(n),
             predicted: Vec::with_capacity(n + 1),
+            looking: None,
             cfg,
         }
     }
@@ -105,6 +115,52 @@ impl Controller {
         self.progress = 0.0;
         self.warm_valid = false;
         self.planner.reset();
+    }
+
+    /// [`step`](Self::step), and when it halts while something only the radar has ranged
+    /// stands at `unresolved` (a world point; robot-frame bearing decides the side), a turn
+    /// on the spot instead: the LiDAR then sees where the radar's arc lies and either clears
+    /// it or places what is there, and the plan goes on or halts for a known obstacle. A
+    /// turn on the spot keeps the robot's centre, so no distance to any obstacle changes.
+    /// At most [`LOOK_MAX_RAD`] per halt; then the halt stands.
+    pub fn step_or_look(&mut self, pose: State, obstacles: &[Obstacle], unresolved: Option<[f64; 2]>) -> Command {
+        let cmd = self.step(pose, obstacles);
+        if cmd.status != SolverStatus::Halted {
+            if cmd.status != SolverStatus::NoInput {
+                self.looking = None;
+            }
+            return cmd;
+        }
+        let Some(target) = unresolved else {
+            return cmd;
+        };
+        let dt = self.cfg.model.dt_s;
+        let (turned, dir) = *self.looking.get_or_insert_with(|| {
+            // The blanked quadrant is front-left: a point at bearing b in it comes into view
+            // after turning left by more than b, or right by more than 90° - b.
+            let b = ipc_types::wrap((target[1] - pose.y).atan2(target[0] - pose.x) - pose.theta);
+            (0.0, if b < std::f64::consts::FRAC_PI_4 { 1.0 } else { -1.0 })
+        });
+        if turned >= LOOK_MAX_RAD {
+            return cmd;
+        }
+        let omega = dir * LOOK_RATE_RADPS.min(self.cfg.constraints.omega_max_radps);
+        self.looking = Some((turned + omega.abs() * dt, dir));
+        self.warm_valid = false;
+        self.predicted.clear();
+        for k in 0..=self.cfg.model.horizon {
+            self.predicted.push(State::new(pose.x, pose.y, pose.theta + omega * dt * k as f64));
+        }
+        Command {
+            status: SolverStatus::Solved,
+            control: Control { v: 0.0, omega },
+            cost: 0.0,
+            literal_cost: f64::NAN,
+            iterations: 0,
+            solve_time: cmd.solve_time,
+            min_clearance: f64::NAN,
+            message: format!("looking: {}", cmd.message),
+        }
     }
 
     /// A stop because the inputs are unusable.

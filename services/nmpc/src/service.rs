@@ -3,7 +3,7 @@
 
 use crate::controller::{Command, Controller};
 use crate::problem::{Obstacle, State};
-use ipc_types::{ControlCommand, MAX_PREDICTED, Pose2D, SolverStatus, StateEstimate, stale};
+use ipc_types::{ControlCommand, MAX_PREDICTED, Pose2D, SensorKind, SolverStatus, StateEstimate, stale};
 
 const MS: u64 = 1_000_000;
 
@@ -84,6 +84,16 @@ pub fn inputs(
     Ok(pose)
 }
 
+/// The nearest piece of a radar arc in the estimate (a range no other sensor has placed):
+/// what a halted robot turns to look at.
+pub fn unresolved(est: &StateEstimate) -> Option<[f64; 2]> {
+    est.tracks()
+        .iter()
+        .filter(|t| t.last_sensor == SensorKind::RadarArc.code())
+        .min_by(|a, b| a.range_m.total_cmp(&b.range_m))
+        .map(|t| t.position)
+}
+
 /// One control period: the command for the latest estimate (`None`: none received yet).
 pub fn control_step(
     ctl: &mut Controller,
@@ -98,7 +108,7 @@ pub fn control_step(
         return ctl.no_input(None, "no state estimate yet");
     };
     match inputs(est, now_ns, max_age, margin, obstacles) {
-        Ok(pose) => ctl.step(pose, obstacles),
+        Ok(pose) => ctl.step_or_look(pose, obstacles, unresolved(est)),
         Err(why) => {
             let pose = State::new(est.pose.x, est.pose.y, est.pose.yaw);
             ctl.no_input(Some(pose), why)
