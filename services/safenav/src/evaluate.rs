@@ -249,9 +249,140 @@ pub fn collisions(clearance: &[f64], robot_radius: f64) -> usize {
     n
 }
 
+/// The blind sector's coverage is judged on obstacles this near (m): surface within 2 m.
+pub const BLIND_WITHIN_M: f64 = 2.0;
+/// A step is covered when the represented range is within this of the truth (m).
+pub const BLIND_HIT_M: f64 = 0.10;
+/// One judgement per this much simulated time (s): the NMPC's period.
+pub const BLIND_STEP_S: f64 = 0.1;
+
+/// One step of the blind-sector evaluation: the true nearest surface in the sector (an
+/// obstacle within [`BLIND_WITHIN_M`], or a wall nearer than it) and the nearest one the
+/// estimate holds there (tracks, radar arcs, structure, seen from the estimated pose;
+/// [`BLIND_WITHIN_M`] when it holds none, or the estimate is not usable).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BlindStep {
+    pub t_s: f64,
+    pub truth_m: f64,
+    pub represented_m: f64,
+}
+
+impl BlindStep {
+    pub fn error_m(&self) -> f64 {
+        (self.represented_m - self.truth_m).abs()
+    }
+
+    pub fn covered(&self) -> bool {
+        self.error_m() <= BLIND_HIT_M
+    }
+}
+
+/// Every [`BLIND_STEP_S`] of `truth` in which an obstacle surface lies inside the sector
+/// (`in_sector`: a `base` bearing in `[0, 2π)`) within [`BLIND_WITHIN_M`], with what the
+/// latest estimate at that moment represented there. Steps without a representation count
+/// (as [`BLIND_WITHIN_M`]): nothing is skipped. `states` in stamp order.
+pub fn blind_sector_steps(
+    truth: &[ipc_types::GroundTruth],
+    states: &[ipc_types::StateEstimate],
+    walls: &[([f64; 2], [f64; 2])],
+    in_sector: impl Fn(f64) -> bool + Copy,
+    secs: impl Fn(u64) -> f64,
+) -> Vec<BlindStep> {
+    use safenav_sim::truth::{nearest_in_sector, placed};
+    let mut out = Vec::new();
+    let mut next = f64::NEG_INFINITY;
+    let mut shapes = Vec::new();
+    for t in truth {
+        let t_s = secs(t.header.stamp_ns);
+        if t_s < next {
+            continue;
+        }
+        next = (t_s / BLIND_STEP_S).floor() * BLIND_STEP_S + BLIND_STEP_S - 1e-9;
+        shapes.clear();
+        shapes.extend(t.obstacles().iter().filter(|o| o.active != 0).map(placed));
+        let origin = [t.pose.x, t.pose.y];
+        let Some(obstacle) = nearest_in_sector(&shapes, &[], origin, t.pose.yaw, in_sector) else {
+            continue;
+        };
+        if obstacle > BLIND_WITHIN_M {
+            continue;
+        }
+        let truth_m = nearest_in_sector(&shapes, walls, origin, t.pose.yaw, in_sector).unwrap_or(obstacle);
+        let latest = states.partition_point(|s| s.header.stamp_ns <= t.header.stamp_ns);
+        let represented_m = latest
+            .checked_sub(1)
+            .map(|i| &states[i])
+            .filter(|s| s.stale & ipc_types::stale::ESTIMATE == 0)
+            .and_then(|s| {
+                shapes.clear();
+                shapes.extend(s.tracks().iter().map(|e| safenav_sim::world::Placed {
+                    id: e.id,
+                    shape: safenav_sim::world::Shape::Circle { radius: e.radius_m.max(0.0) },
+                    center: e.position,
+                    velocity: e.velocity,
+                }));
+                nearest_in_sector(&shapes, &[], [s.pose.x, s.pose.y], s.pose.yaw, in_sector)
+            })
+            .map_or(BLIND_WITHIN_M, |d| d.min(BLIND_WITHIN_M));
+        out.push(BlindStep { t_s, truth_m, represented_m });
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn blind_sector_steps_count_unrepresented_obstacles_as_misses() {
+        use ipc_types::{GroundTruth, ObstacleTrack, ShapeKind, StateEstimate, TruthObstacle};
+        let front_left = |b: f64| b < std::f64::consts::FRAC_PI_2;
+        let post = TruthObstacle {
+            id: 1,
+            shape: ShapeKind::Circle.code(),
+            position: [1.0, 0.5],
+            size: [0.2, 0.0],
+            active: 1,
+            ..TruthObstacle::default()
+        };
+        // 1 s of truth at 100 Hz, the post ahead-left; nothing represented for the first
+        // half second, the post as a track after that.
+        let truth: Vec<GroundTruth> = (0..100)
+            .map(|k| {
+                let mut g = GroundTruth { obstacle_count: 1, ..GroundTruth::default() };
+                g.header.stamp_ns = k * 10_000_000;
+                g.obstacles[0] = post;
+                g
+            })
+            .collect();
+        let states: Vec<StateEstimate> = (0..10)
+            .map(|k| {
+                let mut s = StateEstimate::default();
+                s.header.stamp_ns = k * 100_000_000;
+                if k >= 5 {
+                    s.track_count = 1;
+                    s.tracks[0] = ObstacleTrack { position: [1.02, 0.5], radius_m: 0.2, ..ObstacleTrack::default() };
+                }
+                s
+            })
+            .collect();
+        let steps = blind_sector_steps(&truth, &states, &[], front_left, |ns| ns as f64 * 1e-9);
+        assert_eq!(steps.len(), 10, "{steps:?}");
+        let d = 1.25f64.sqrt() - 0.2;
+        assert!(steps.iter().all(|s| (s.truth_m - d).abs() < 1e-6));
+        assert_eq!(steps.iter().filter(|s| s.covered()).count(), 5);
+        assert!(steps[..5].iter().all(|s| s.represented_m == BLIND_WITHIN_M));
+        // The same post behind the robot is not in the sector: no step at all.
+        let behind: Vec<GroundTruth> = truth
+            .iter()
+            .map(|g| {
+                let mut g = *g;
+                g.obstacles[0].position = [-1.0, -0.5];
+                g
+            })
+            .collect();
+        assert!(blind_sector_steps(&behind, &states, &[], front_left, |ns| ns as f64 * 1e-9).is_empty());
+    }
 
     #[test]
     fn the_papers_floor_for_three_obstacles_on_the_line() {

@@ -3,12 +3,14 @@
 //! - `safenav topics`: every topic, its publishers and subscribers, observed rate.
 //! - `safenav echo TOPIC`: print messages as they arrive.
 //! - `safenav latency`: per-topic and end-to-end latency of the running stack.
+//! - `safenav coverage`: which bearings no sensor sees, for a configuration.
 //!
 //! Exit codes: 0 success, 1 nothing received / runtime failure, 2 usage, 69 IPC
 //! unavailable.
 
 mod checks;
 mod consistency;
+mod coverage;
 mod emulate;
 mod evaluate;
 mod fast;
@@ -120,6 +122,11 @@ enum Command {
     /// (deterministic, open loop: the recorded path) and make its report again, with how
     /// far the replayed estimates and commands are from the recorded ones.
     Replay(replay::ReplayArgs),
+    /// Which bearings around the robot no sensor sees: the LiDAR's blanked sector less the
+    /// radar's cone, from the drivers' configurations (their defaults, or --rplidar/--a121
+    /// files) or a scenario's [sensors]. Warns when an uncovered wedge faces the direction
+    /// of travel. Exit 0: printed; 78: a configuration could not be read.
+    Coverage(coverage::CoverageArgs),
     /// NMPC tools.
     #[command(subcommand)]
     Nmpc(NmpcCommand),
@@ -172,6 +179,7 @@ fn run(cli: Cli) -> Result<i32, Box<dyn std::error::Error>> {
         Command::Faults(args) => faults::run(&args, &shutdown),
         Command::Replay(args) => replay::run(&args),
         Command::Consistency(args) => consistency::run(&args),
+        Command::Coverage(args) => Ok(coverage::run(&args)),
         Command::Nmpc(NmpcCommand::Solve { instance, deployed, json }) => {
             let text = match std::fs::read_to_string(&instance) {
                 Ok(t) => t,

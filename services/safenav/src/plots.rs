@@ -561,33 +561,59 @@ fn min_range(d: &Data, root: &Area<'_>) -> Result<Drawn, Box<dyn std::error::Err
 
 fn blind_spot_error(d: &Data, root: &Area<'_>) -> Result<Drawn, Box<dyn std::error::Error>> {
     let rec = d.rec;
-    let blind = |stamp: u64| {
-        rec.truth_at(stamp).filter(|t| d.sc.in_blind_sector(t.min_range_bearing_rad) && t.min_range_m.is_finite())
-    };
-    let ekf: Vec<(f64, f64)> = rec
-        .states
-        .iter()
-        .filter(|s| s.stale & stale::ESTIMATE == 0 && s.min_range_m.is_finite())
-        .filter_map(|s| {
-            blind(s.header.stamp_ns).map(|t| (d.t(s.header.stamp_ns), (s.min_range_m - t.min_range_m).abs()))
-        })
-        .collect();
+    // Every 0.1 s an obstacle is in the sector within 2 m, what the estimate represented
+    // there (misses drawn at 2 m, never left out), and the LiDAR's nearest return then.
+    let steps = crate::evaluate::blind_sector_steps(
+        &rec.truth,
+        &rec.states,
+        &d.sc.world().walls,
+        |b| d.sc.in_blind_sector(b),
+        |ns| d.t(ns),
+    );
     let lidar: Vec<(f64, f64)> = rec
         .lidar_min
         .iter()
         .filter(|l| l.range_m.is_finite())
-        .filter_map(|l| blind(l.stamp_ns).map(|t| (d.t(l.stamp_ns), (l.range_m - t.min_range_m).abs())))
+        .filter_map(|l| {
+            let t = rec.truth_at(l.stamp_ns)?;
+            (d.sc.in_blind_sector(t.min_range_bearing_rad) && t.min_range_m.is_finite())
+                .then(|| (d.t(l.stamp_ns), (l.range_m - t.min_range_m).abs()))
+        })
         .collect();
-    if ekf.is_empty() && lidar.is_empty() {
-        return Ok(Drawn::Skipped("the nearest obstacle was never in the blind sector"));
+    if steps.is_empty() && lidar.is_empty() {
+        return Ok(Drawn::Skipped("no obstacle was ever in the blind sector"));
     }
+    let panels = root.split_evenly((2, 1));
+    let truth: Vec<(f64, f64)> = steps.iter().map(|b| (b.t_s, b.truth_m)).collect();
+    let held: Vec<(f64, f64)> = steps.iter().map(|b| (b.t_s, b.represented_m)).collect();
+    let covered = steps.iter().filter(|b| b.covered()).count();
+    let y = headroom(0.0..crate::evaluate::BLIND_WITHIN_M, 0.25);
+    let caption = "Blind sector: nearest obstacle represented vs truth (paper Fig. 4)";
+    let mut chart = time_chart(&panels[0], caption, d.t_end, y, "range (m)")?;
+    let label = format!(
+        "EKF represented (tracks, radar arcs, structure): {covered} of {} steps within {} m",
+        steps.len(),
+        crate::evaluate::BLIND_HIT_M
+    );
+    chart
+        .draw_series(held.iter().map(|&p| Circle::new(p, 3, EKF.filled())))?
+        .label(label)
+        .legend(move |(x, y)| Circle::new((x + 11, y), 4, EKF.filled()));
+    chart
+        .draw_series(truth.iter().map(|&p| Circle::new(p, 2, TRUTH.filled())))?
+        .label("ground truth (centre to nearest surface in the sector)")
+        .legend(move |(x, y)| Circle::new((x + 11, y), 3, TRUTH.filled()));
+    legend(&mut chart, SeriesLabelPosition::UpperRight)?;
+    let ekf: Vec<(f64, f64)> = steps.iter().map(|b| (b.t_s, b.error_m())).collect();
     let Some(y) = bounds(ekf.iter().chain(&lidar).map(|p| p.1).chain([0.0]), 0.05) else {
-        return Ok(Drawn::Skipped("no finite error"));
+        return Ok(Drawn::Yes);
     };
-    let caption = "Blind-spot range error |estimate − truth|, bearing in [0, π/2) (paper Fig. 4)";
-    let mut chart = time_chart(root, caption, d.t_end, headroom(0.0..y.end, 0.2), "range error (m)")?;
+    let caption = "Blind-spot range error |estimate − truth|, misses included";
+    let mut chart = time_chart(&panels[1], caption, d.t_end, headroom(0.0..y.end, 0.2), "range error (m)")?;
     let mean = |v: &[(f64, f64)]| v.iter().map(|p| p.1).sum::<f64>() / v.len().max(1) as f64;
-    for (pts, colour, what) in [(&lidar, LIDAR, "LiDAR nearest return"), (&ekf, EKF, "EKF fused")] {
+    for (pts, colour, what) in
+        [(&lidar, LIDAR, "LiDAR nearest return (any surface)"), (&ekf, EKF, "EKF represented, every step")]
+    {
         if pts.is_empty() {
             continue;
         }
@@ -790,7 +816,9 @@ pub fn monte_carlo_nees(mc: &crate::consistency::MonteCarlo, step_s: f64, path: 
 mod tests {
     use super::*;
     use crate::record::LidarMin;
-    use ipc_types::{AppliedMotion, ControlCommand, GroundTruth, Header, Pose2D, StateEstimate};
+    use ipc_types::{
+        AppliedMotion, ControlCommand, GroundTruth, Header, ObstacleTrack, Pose2D, StateEstimate, TruthObstacle,
+    };
     use safenav_sim::scenario::ObstacleSection;
 
     fn scenario() -> Scenario {
@@ -815,6 +843,14 @@ mod tests {
         };
         let header = |t: f64, src: f64| Header { stamp_ns: ns(t), source_stamp_ns: ns(src), ..Header::default() };
         let mut rec = Record::default();
+        let post = TruthObstacle {
+            id: 1,
+            shape: ipc_types::ShapeKind::Circle.code(),
+            position: [2.0, 0.9],
+            size: [0.2, 0.0],
+            active: 1,
+            ..TruthObstacle::default()
+        };
         let steps = (secs * 50.0) as usize;
         for k in 0..steps {
             let t = k as f64 / 50.0;
@@ -826,8 +862,10 @@ mod tests {
                 speed_mps: 4.0 / secs,
                 min_range_m: range,
                 min_range_bearing_rad: if (t as u64) % 4 < 2 { 0.6 } else { 3.0 },
+                obstacle_count: 1,
                 ..GroundTruth::default()
             });
+            rec.truth.last_mut().expect("just pushed").obstacles[0] = post;
             // Bang-bang steps, as the stack drives now (they made plotters' wide lines spike).
             let step = |period: f64| if ((t / period) as u64).is_multiple_of(2) { 1.0 } else { -1.0 };
             rec.applied.push(AppliedMotion {
@@ -848,12 +886,18 @@ mod tests {
             if k % 5 == 0 {
                 let mut p = pose(t);
                 p.x += 0.02;
-                rec.states.push(StateEstimate {
+                let mut est = StateEstimate {
                     header: header(t + 0.003, t),
                     pose: p,
                     min_range_m: if k % 50 == 0 { f64::INFINITY } else { range + 0.05 },
                     ..StateEstimate::default()
-                });
+                };
+                // The post, held with a little error, lost now and then.
+                if k % 45 != 0 {
+                    est.track_count = 1;
+                    est.tracks[0] = ObstacleTrack { position: [2.05, 0.9], radius_m: 0.2, ..ObstacleTrack::default() };
+                }
+                rec.states.push(est);
             }
             if k % 5 == 2 {
                 let mut c = ControlCommand {
@@ -924,7 +968,7 @@ mod tests {
         let ranges = rgb("min_range.png");
         assert!(has(&ranges, TRUTH) && has(&ranges, LIDAR) && has(&ranges, EKF));
         let blind = rgb("blind_spot_error.png");
-        assert!(has(&blind, LIDAR) && has(&blind, EKF));
+        assert!(has(&blind, LIDAR) && has(&blind, EKF) && has(&blind, TRUTH));
         let vel = rgb("velocity.png");
         assert!(has(&vel, TRUTH));
         // Nothing of the applied series below either panel's plotting area (the x-axis

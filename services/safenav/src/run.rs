@@ -194,6 +194,10 @@ pub fn execute(args: &RunArgs, shutdown: &Shutdown) -> Result<Executed, Box<dyn 
             return Ok(refused(exit::CONFIG));
         }
     };
+    let layout = crate::coverage::layout(&scenario.lidar_driver(), &scenario.radar_driver());
+    if let Some(w) = crate::coverage::to_json(&layout)["warning"].as_str() {
+        tracing::warn!(scenario = %scenario.name, "sensor coverage: {w}");
+    }
     let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/{}-{stamp}", scenario.name)));
     let (logs, cfg_dir, dev) = (out.join("logs"), out.join("config"), out.join("dev"));
@@ -776,17 +780,18 @@ pub(crate) fn build_report(
     let n = 2001;
     let path = evaluate::error_stats(&evaluate::path_error(&reference, &driven, n));
     let floor = evaluate::error_stats(&evaluate::path_error_floor(&reference, &circles, d_safe, n));
-    let (mut pos, mut vel, mut blind_ekf, mut blind_lidar) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut pos, mut vel, mut blind_lidar) = (Vec::new(), Vec::new(), Vec::new());
     for s in rec.states.iter().filter(|s| s.stale & stale::ESTIMATE == 0) {
         if let Some(t) = rec.truth_interp(s.header.stamp_ns) {
             pos.push((s.pose.x - t.pose.x).hypot(s.pose.y - t.pose.y));
             vel.push((s.speed_mps - t.speed_mps).abs());
-            let in_blind = sc.in_blind_sector(t.min_range_bearing_rad) && t.min_range_m.is_finite();
-            if in_blind && s.min_range_m.is_finite() {
-                blind_ekf.push((s.min_range_m - t.min_range_m).abs());
-            }
         }
     }
+    // The blind sector, every 0.1 s an obstacle is in it within 2 m: what the estimate
+    // represented there against the truth, steps with nothing represented included.
+    let blind = blind_steps(sc, rec);
+    let blind_ekf: Vec<f64> = blind.iter().map(|b| b.error_m()).collect();
+    let blind_covered = blind.iter().filter(|b| b.covered()).count();
     for &LidarMin { stamp_ns: stamp, range_m: lidar_min } in &rec.lidar_min {
         if let Some(t) = rec.truth_at(stamp)
             && sc.in_blind_sector(t.min_range_bearing_rad)
@@ -837,7 +842,15 @@ pub(crate) fn build_report(
             "nees": nees,
             "velocity_error_mps": stats(&vel),
             "blind_spot_range_error_m": {"ekf": stats(&blind_ekf), "lidar": stats(&blind_lidar)},
+            "blind_sector": {
+                "steps": blind.len(),
+                "covered_steps": blind_covered,
+                "covered_fraction": (!blind.is_empty()).then(|| blind_covered as f64 / blind.len() as f64),
+                "hit_m": evaluate::BLIND_HIT_M,
+                "within_m": evaluate::BLIND_WITHIN_M,
+            },
         },
+        "coverage": crate::coverage::to_json(&crate::coverage::layout(&sc.lidar_driver(), &sc.radar_driver())),
         "latency_us": {
             "ekf_hop": pct(&ekf_hop),
             "nmpc_hop": pct(&hop_us),
@@ -855,6 +868,13 @@ pub(crate) fn build_report(
 
 /// The paper's IMU-only dead reckoning, integrated from the recorded IMU samples of this
 /// same run, against the ground truth at each sample.
+/// The blind-sector evaluation of a run ([`evaluate::blind_sector_steps`]) with the
+/// scenario's blanked sector and walls; also what the Fig. 4 plots draw.
+pub fn blind_steps(sc: &Scenario, rec: &Record) -> Vec<evaluate::BlindStep> {
+    let walls = sc.world().walls;
+    evaluate::blind_sector_steps(&rec.truth, &rec.states, &walls, |b| sc.in_blind_sector(b), |ns| rec.secs(ns))
+}
+
 fn imu_only_errors(sc: &Scenario, rec: &Record) -> Vec<f64> {
     let mut dr = safenav_ekf::baseline::ImuDeadReckoning::new([sc.robot.start[0], sc.robot.start[1]]);
     let start_yaw = sc.robot.start[2].to_radians();
@@ -946,6 +966,21 @@ fn report_markdown(r: &serde_json::Value) -> String {
         f(&r["min_clearance_m"]),
         r["halts"]
     );
+    let cov = &r["coverage"];
+    if let Some(u) = cov["uncovered_deg"].as_array() {
+        let list: Vec<String> = u.iter().map(|i| format!("{}–{}°", i[0], i[1])).collect();
+        s += &format!(
+            "sensor coverage: {}\n\n",
+            if list.is_empty() {
+                "every bearing seen".into()
+            } else {
+                format!("no sensor sees bearings {}", list.join(", "))
+            }
+        );
+    }
+    if let Some(w) = cov["warning"].as_str() {
+        s += &format!("**warning**: {w}\n\n");
+    }
     s += "| figure | safenav | floor | paper |\n|---|---|---|---|\n";
     s += &format!(
         "| path error mean / max / RMSE (m) | {} / {} / {} | {} / – / {} | sim 0.50 / 1.02 / 0.62, exp 0.35 / 0.75 / 0.40 |\n",
@@ -1005,6 +1040,15 @@ fn report_markdown(r: &serde_json::Value) -> String {
         f(&e["blind_spot_range_error_m"]["ekf"]["sd"]),
         f(&e["blind_spot_range_error_m"]["lidar"]["mean"]),
         f(&e["blind_spot_range_error_m"]["lidar"]["sd"])
+    );
+    let bs = &e["blind_sector"];
+    s += &format!(
+        "| blind-sector coverage: 0.1 s steps with an obstacle in the sector within {} m, represented within {} m | {} of {} ({}) | | – |\n",
+        bs["within_m"],
+        bs["hit_m"],
+        bs["covered_steps"],
+        bs["steps"],
+        bs["covered_fraction"].as_f64().map_or("–".into(), |c| format!("{:.1} %", 100.0 * c))
     );
     s += &format!(
         "| NMPC solve p50 / p99 (ms) | {} / {} | | 40–55 (CasADi + Ipopt, Pi 4) |\n",
