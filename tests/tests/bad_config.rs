@@ -118,3 +118,22 @@ fn a_good_config_does_create_iceoryx2_files() {
     c.kill();
     assert!(appeared && running, "ekf with its shipped config did not start; stderr:\n{}", c.stderr());
 }
+
+/// `safenav coverage` on the shipped driver configurations names the two uncovered wedges
+/// and warns of the one ahead; a broken driver configuration is refused like a service's.
+#[test]
+fn coverage_reads_the_shipped_driver_configs_and_refuses_a_broken_one() {
+    let d = TestDomain::new();
+    let rplidar = write(&d, "rplidar.toml", &shipped("rplidar.toml"));
+    let a121 = write(&d, "a121.toml", &shipped("a121.toml"));
+    let args = ["coverage", "--json", "--rplidar", rplidar.to_str().unwrap(), "--a121", a121.to_str().unwrap()];
+    let (status, stdout, stderr) = d.run(&bin("safenav"), &args, WITHIN);
+    assert_eq!(status.code(), Some(exit::OK), "stderr:\n{stderr}");
+    let v: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+    assert_eq!(v["uncovered_deg"], serde_json::json!([[0.0, 12.5], [77.5, 90.0]]), "{v}");
+    assert!(v["warning"].as_str().is_some_and(|w| w.contains("0.0–12.5°")), "{v}");
+    let text = shipped("a121.toml");
+    let key = first_number_key(&text);
+    let broken = write(&d, "a121-broken.toml", &with_value(&text, &key, "\"oops\""));
+    expect_refused(&d, "safenav", &["coverage", "--a121", broken.to_str().unwrap()], &broken, &key);
+}
