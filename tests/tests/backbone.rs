@@ -183,3 +183,32 @@ fn sigterm_ends_a_service_cleanly_and_leaves_no_ports() {
         .collect();
     assert!(wait_until(Duration::from_secs(2), || left.is_empty()), "{left:?}");
 }
+
+/// Every driver with no device at all: bounded reconnect attempts (its reconnect period
+/// apart), a few log lines, not one per attempt, and SIGTERM honoured promptly. The a121
+/// driver spun at about 10^5 reconnects a second after SIGTERM and never stopped: its loop
+/// only stopped on a session that had ticked, and opening a missing port never does.
+#[test]
+fn a_driver_without_its_device_retries_calmly_and_stops_on_sigterm() {
+    for driver in ["safenav-rplidar", "safenav-bno055", "safenav-a121"] {
+        let d = TestDomain::new();
+        let mut p = d.spawn(&bin(driver), &["--device", "/nonexistent/safenav-device"]);
+        std::thread::sleep(Duration::from_secs(2));
+        let t = std::time::Instant::now();
+        p.signal(libc::SIGTERM);
+        // A loaded CI machine may take a while to schedule it; a spinning loop never ends.
+        let status = p.wait_timeout(Duration::from_secs(5));
+        let took = t.elapsed();
+        let stderr = p.stderr();
+        assert!(status.is_some(), "{driver} ignored SIGTERM for 5 s; stderr ends:\n{}", tail(&stderr));
+        assert_eq!(status.unwrap().code(), Some(0), "{driver}: {}", tail(&stderr));
+        assert!(took < Duration::from_secs(2), "{driver} took {took:?} to stop");
+        let attempts = stderr.lines().filter(|l| l.contains("reconnecting")).count();
+        assert!((1..=6).contains(&attempts), "{driver}: {attempts} reconnect lines in 2 s:\n{}", tail(&stderr));
+    }
+}
+
+fn tail(s: &str) -> String {
+    let lines: Vec<&str> = s.lines().collect();
+    lines[lines.len().saturating_sub(8)..].join("\n")
+}

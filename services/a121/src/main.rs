@@ -171,10 +171,13 @@ struct Driver {
 }
 
 impl Driver {
-    /// Connect, stream, and on any failure report it and reconnect, until shutdown.
+    /// Connect, stream, and on any failure report it and reconnect, until shutdown. The
+    /// loop asks for shutdown itself: a session that fails before it first ticks (the port
+    /// cannot be opened) never returns `Shutdown`, and after SIGTERM the pause returns at
+    /// once, so checking only the session's error spun at 10^5 reconnects a second.
     fn run(&mut self) {
         let mut failures = 0u32;
-        loop {
+        while self.rt.shutdown_requested().is_none() {
             let (e, streamed) = self.session();
             if matches!(e, LinkError::Shutdown) {
                 break;
@@ -184,13 +187,7 @@ impl Driver {
             if matches!(e, LinkError::Server(_)) {
                 self.rt.stats.counters[3] += 1;
             }
-            // The first failures in a row and then one in twenty: an unplugged device must
-            // not flood the journal. Every one is in the health message.
-            if failures <= 3 || failures.is_multiple_of(20) {
-                tracing::error!(device = %self.device.display(), failures, "{e}; reconnecting");
-            }
-            self.rt.stats.error(e.to_string());
-            self.rt.set_state(HealthState::Error);
+            self.rt.link_failed(&self.device, failures, &e);
             self.rt.stats.counters[2] += 1;
             self.pause(Duration::from_millis(self.cfg.reconnect_period_ms));
         }
