@@ -79,6 +79,11 @@ impl TestDomain {
         for (k, v) in env {
             cmd.env(k, v);
         }
+        // The safety chain gets the scheduling its systemd unit gives it, where this test
+        // process may give it (CI runs as root): a loaded machine must not make it late.
+        if let Some(priority) = safenav_runtime::realtime::priority_of(&bin.to_string_lossy()) {
+            safenav_runtime::realtime::apply(&mut cmd, priority);
+        }
         let child = cmd.spawn().unwrap_or_else(|e| panic!("spawning {}: {e}", bin.display()));
         Child { child: Some(child), tag, stdout, stderr }
     }

@@ -46,3 +46,25 @@ fn every_service_is_hardened_to_exposure_two_or_less() {
         println!("{}: exposure {level}", u.file_name().unwrap().to_string_lossy());
     }
 }
+
+/// The units give the safety chain the SCHED_FIFO priorities the launchers give it
+/// (`safenav_runtime::realtime`, defined once there), and no other unit asks for real time.
+#[test]
+fn the_units_schedule_the_safety_chain_as_the_launchers_do() {
+    let src = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../systemd");
+    for e in std::fs::read_dir(&src).unwrap() {
+        let p = e.unwrap().path();
+        let Some(name) = p.file_name().and_then(|n| n.to_str()).and_then(|n| n.strip_suffix(".service")) else {
+            continue;
+        };
+        let text = std::fs::read_to_string(&p).unwrap();
+        let value = |key: &str| text.lines().find_map(|l| l.strip_prefix(key)).map(|v| v.trim().to_owned());
+        match safenav_runtime::realtime::priority_of(name) {
+            Some(prio) => {
+                assert_eq!(value("CPUSchedulingPolicy=").as_deref(), Some("fifo"), "{name}");
+                assert_eq!(value("CPUSchedulingPriority=").and_then(|v| v.parse().ok()), Some(prio), "{name}");
+            }
+            None => assert_eq!(value("CPUSchedulingPolicy="), None, "{name} asks for real time"),
+        }
+    }
+}

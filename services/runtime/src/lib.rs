@@ -11,11 +11,13 @@
 //!   systemd `READY`/`WATCHDOG`/`STATUS`, clean exit on SIGTERM/SIGINT.
 //! - [`config`]: TOML into typed structs with defaults; errors name the file, line and key.
 //! - [`shutdown`]: the one signal mechanism (signal-hook), visible to the WaitSet.
+//! - [`realtime`]: `SCHED_FIFO` for the safety chain where a launcher may give it.
 //! - [`exit`]: exit codes that mean something.
 
 pub mod config;
 pub mod ipc;
 pub mod logging;
+pub mod realtime;
 pub mod service;
 pub mod shutdown;
 pub mod summary;

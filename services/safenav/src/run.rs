@@ -100,6 +100,17 @@ pub struct Executed {
     pub out: PathBuf,
 }
 
+/// Which of the safety chain's processes run under `SCHED_FIFO` (report.json `realtime`).
+fn realtime_of(procs: &[Supervised]) -> serde_json::Value {
+    let chain: Vec<&Supervised> = procs
+        .iter()
+        .filter(|p| safenav_runtime::realtime::priority_of(&p.program.to_string_lossy()).is_some())
+        .collect();
+    let granted: Vec<&str> =
+        chain.iter().filter(|p| p.pid().is_some_and(safenav_runtime::realtime::granted)).map(|p| p.name).collect();
+    serde_json::json!({"policy": "SCHED_FIFO", "wanted": chain.iter().map(|p| p.name).collect::<Vec<_>>(), "granted": granted})
+}
+
 /// One supervised process.
 struct Supervised {
     name: &'static str,
@@ -113,7 +124,12 @@ struct Supervised {
 impl Supervised {
     fn spawn(&mut self, domain: &str) -> std::io::Result<()> {
         let log = File::options().create(true).append(true).open(&self.log)?;
-        let child = Command::new(&self.program)
+        let mut cmd = Command::new(&self.program);
+        // The scheduling the systemd unit gives it, where this launcher may give it.
+        if let Some(priority) = safenav_runtime::realtime::priority_of(&self.program.to_string_lossy()) {
+            safenav_runtime::realtime::apply(&mut cmd, priority);
+        }
+        let child = cmd
             .args(&self.args)
             .env(Domain::ENV, domain)
             .env("SAFENAV_LOG", std::env::var("SAFENAV_LOG").unwrap_or_else(|_| "info".into()))
@@ -214,6 +230,7 @@ pub fn execute(args: &RunArgs, shutdown: &Shutdown) -> Result<Executed, Box<dyn 
     }
     let domain_name = args.domain.clone().unwrap_or_else(|| format!("run{}", std::process::id()));
     let domain = Domain::new(&domain_name)?;
+
     let configs = write_configs(&scenario, &cfg_dir)?;
     let s = |v: &str| v.to_string();
     let dev_s = dev.to_string_lossy().into_owned();
@@ -259,6 +276,13 @@ pub fn execute(args: &RunArgs, shutdown: &Shutdown) -> Result<Executed, Box<dyn 
     for p in procs.iter_mut().skip(1) {
         p.spawn(&domain_name)?;
     }
+    let realtime = realtime_of(&procs);
+    if realtime["granted"].as_array().is_some_and(|g| g.is_empty()) {
+        tracing::warn!(
+            "real-time scheduling not permitted (needs root, CAP_SYS_NICE or RLIMIT_RTPRIO): base, watchdog and \
+             NMPC run time-shared, and their timing will degrade under load"
+        );
+    }
     let ipc = Ipc::open("safenav-run", &domain)?;
     let mut rec = Record::default();
     let mut tape = crate::recording::Tape::create(&out.join("recording.mcap"));
@@ -292,6 +316,7 @@ pub fn execute(args: &RunArgs, shutdown: &Shutdown) -> Result<Executed, Box<dyn 
     report["faults"] = faults.report(&rec);
     report["stale_motion"] = crate::checks::stale_motion(&rec, crate::checks::STALE_TOLERANCE_NS).to_json();
     report["alive_at_end"] = json!(alive);
+    report["realtime"] = realtime;
     report["ipc"] =
         crate::checks::ipc_report(&domain_name, probes.running_start.as_deref(), &running_end, &after, reclaimed);
     report["resources_samples"] = json!(probes.samples);
@@ -980,6 +1005,18 @@ fn report_markdown(r: &serde_json::Value) -> String {
     }
     if let Some(w) = cov["warning"].as_str() {
         s += &format!("**warning**: {w}\n\n");
+    }
+    if let (Some(wanted), Some(granted)) = (r["realtime"]["wanted"].as_array(), r["realtime"]["granted"].as_array()) {
+        let names = |v: &Vec<serde_json::Value>| v.iter().filter_map(|n| n.as_str()).collect::<Vec<_>>().join(", ");
+        s += &if granted.len() == wanted.len() {
+            format!("real-time: SCHED_FIFO for {}\n\n", names(granted))
+        } else {
+            format!(
+                "**real-time not permitted** for {} (of {}): their timing degrades under load\n\n",
+                wanted.len() - granted.len(),
+                names(wanted)
+            )
+        };
     }
     s += "| figure | safenav | floor | paper |\n|---|---|---|---|\n";
     s += &format!(
