@@ -123,3 +123,45 @@ fn fast_mode_and_the_multi_process_stack_agree() {
         assert_eq!(r["collisions"], 0);
     }
 }
+
+/// `safenav run --domain X` starts its stack in X (it was accepted and ignored: the stack
+/// went to `run<pid>`), and refuses X while another stack's files are there.
+#[test]
+fn a_run_uses_the_domain_it_is_given_and_refuses_one_in_use() {
+    use safenav_tests::harness::{TestDomain, ipc_files, wait_until};
+    use std::time::Duration;
+    let d = TestDomain::new();
+    let out = d.dir().join("run");
+    let straight = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/scenarios/straight.toml");
+    let mut run = d.spawn(
+        &bin("safenav"),
+        &[
+            "run",
+            "--headless",
+            "--scenario",
+            straight,
+            "--timeout",
+            "3",
+            "--domain",
+            d.name(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    let seen = wait_until(Duration::from_secs(30), || !ipc_files(d.name()).is_empty());
+    let status = run.wait_timeout(Duration::from_secs(60));
+    assert!(seen, "no iceoryx2 file of domain {} appeared during the run:\n{}", d.name(), run.stderr());
+    assert!(status.is_some(), "the 3 s run did not end");
+    // Another stack in the domain: a stand-in publisher.
+    let _other = d.spawn(&bin("standin"), &["--name", "other", "publish", "--topic", "imu", "--rate", "10"]);
+    assert!(wait_until(Duration::from_secs(10), || !ipc_files(d.name()).is_empty()), "the stand-in made no files");
+    let out2 = d.dir().join("run2");
+    let (status, _, stderr) = d.run(
+        &bin("safenav"),
+        &["run", "--headless", "--scenario", straight, "--domain", d.name(), "--out", out2.to_str().unwrap()],
+        Duration::from_secs(20),
+    );
+    assert_eq!(status.code(), Some(safenav_runtime::exit::USAGE), "{stderr}");
+    assert!(stderr.contains("in use"), "{stderr}");
+    assert!(!out2.exists(), "a refused run wrote its folder");
+}

@@ -38,7 +38,8 @@ use std::time::{Duration, Instant};
 #[derive(Parser, Debug)]
 #[command(name = "safenav", version, about = "Inspect and measure a running safenav stack")]
 struct Cli {
-    /// iceoryx2 domain of the stack to look at.
+    /// iceoryx2 domain of the stack to look at (`run`: to start its stack in, when given
+    /// here; it must not be in use).
     #[arg(long, global = true, env = Domain::ENV, default_value = Domain::DEFAULT)]
     domain: String,
     /// Log filter (tracing EnvFilter syntax).
@@ -150,7 +151,18 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let matches = <Cli as clap::CommandFactory>::command().get_matches();
+    let mut cli = match <Cli as clap::FromArgMatches>::from_arg_matches(&matches) {
+        Ok(cli) => cli,
+        Err(e) => e.exit(),
+    };
+    // `safenav run --domain X` runs its stack in X; only when given on the command line: a
+    // SAFENAV_DOMAIN set for the installed stack's tools must not put a simulated stack there.
+    if let Command::Run(args) = &mut cli.command
+        && matches.value_source("domain") == Some(clap::parser::ValueSource::CommandLine)
+    {
+        args.domain = Some(cli.domain.clone());
+    }
     safenav_runtime::logging::init("safenav", Some(&cli.log));
     let code = match run(cli) {
         Ok(code) => code,
@@ -175,7 +187,17 @@ fn run(cli: Cli) -> Result<i32, Box<dyn std::error::Error>> {
         Command::Topics { window, json } => topics(&ipc()?, &shutdown, window, json),
         Command::Echo { topic, count, timeout, json } => echo(&ipc()?, &shutdown, &topic, count, timeout, json),
         Command::Latency { duration, json } => latency::run(&ipc()?, &shutdown, duration, json),
-        Command::Run(args) => run::run(&args, &shutdown),
+        Command::Run(args) => {
+            if let Some(d) = &args.domain
+                && !checks::ipc_files(d).is_empty()
+            {
+                eprintln!(
+                    "safenav: domain {d} is in use (it has iceoryx2 files): a second stack there would mix with it"
+                );
+                return Ok(exit::USAGE);
+            }
+            run::run(&args, &shutdown)
+        }
         Command::Faults(args) => faults::run(&args, &shutdown),
         Command::Replay(args) => replay::run(&args),
         Command::Consistency(args) => consistency::run(&args),
