@@ -25,17 +25,32 @@ fn units() -> (tempfile::TempDir, Vec<PathBuf>) {
     (dir, out)
 }
 
+/// Whether `systemd-analyze` runs here. A machine without systemd (a container) lacks it:
+/// those tests print SKIP naming the package and pass; `.ci/run` installs it, so CI runs them.
+fn analyze_available(test: &str) -> bool {
+    let ok = Command::new("systemd-analyze").arg("--version").output().is_ok_and(|o| o.status.success());
+    if !ok {
+        println!("SKIP {test}: systemd-analyze not found (Debian/Ubuntu package: systemd; .ci/run installs it)");
+    }
+    ok
+}
+
 #[test]
 fn every_unit_verifies_without_a_word() {
+    if !analyze_available("every_unit_verifies_without_a_word") {
+        return;
+    }
     let (_dir, units) = units();
-    let out =
-        Command::new("systemd-analyze").arg("verify").args(&units).output().expect("systemd-analyze is installed");
+    let out = Command::new("systemd-analyze").arg("verify").args(&units).output().expect("systemd-analyze runs");
     let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success() && text.trim().is_empty(), "systemd-analyze verify:\n{text}");
 }
 
 #[test]
 fn every_service_is_hardened_to_exposure_two_or_less() {
+    if !analyze_available("every_service_is_hardened_to_exposure_two_or_less") {
+        return;
+    }
     let (_dir, units) = units();
     for u in units.iter().filter(|p| p.extension().is_some_and(|e| e == "service")) {
         let out = Command::new("systemd-analyze").args(["security", "--offline=yes"]).arg(u).output().unwrap();

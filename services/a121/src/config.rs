@@ -10,7 +10,7 @@
 use crate::detector::{DetectorConfig, Grid, MAX_PEAKS, Peak};
 use crate::protocol::{BASE_STEP_M, Prf, Response, ResultInfo, SensorConfig, Subsweep, valid_step_length};
 use ipc_types::{Pose2D, RadarDetections, RadarPeak};
-use safenav_runtime::config::{Config, Invalid, in_range, non_negative, positive};
+use safenav_runtime::config::{Config, Invalid, in_range};
 use serde::Deserialize;
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -43,7 +43,8 @@ pub struct A121Config {
     /// 0..1: higher finds weaker reflectors and gives more false alarms. It sets the design
     /// false-alarm probability per range point and frame, `10^(−10·(1 − sensitivity))`.
     pub sensitivity: f64,
-    /// CFAR guard and averaging window on each side of a point (m).
+    /// CFAR guard and averaging window on each side of a point (m): guard 0 up to the
+    /// measured span (range_end_m − range_start_m), window one step up to the span.
     pub cfar_guard_m: f64,
     pub cfar_window_m: f64,
     /// After opening the port and sending a break: how long to wait before talking.
@@ -96,8 +97,11 @@ impl Config for A121Config {
         if !(self.sensitivity > 0.0 && self.sensitivity < 1.0) {
             return Err(Invalid::new("sensitivity", format!("must be in (0, 1), got {}", self.sensitivity)));
         }
-        non_negative("cfar_guard_m", self.cfar_guard_m)?;
-        positive("cfar_window_m", self.cfar_window_m)?;
+        // Both within the measured span: a guard or window longer than the sweep has no
+        // point to average (1e300 overflowed the detector's slice index).
+        let span = self.range_end_m - self.range_start_m;
+        in_range("cfar_guard_m", self.cfar_guard_m, 0.0, span)?;
+        in_range("cfar_window_m", self.cfar_window_m, self.step_m(), span)?;
         let three_frames = (3000.0 / self.frame_rate_hz).ceil() as u64;
         if self.stall_timeout_ms < 100.max(three_frames) {
             return Err(Invalid::new(
@@ -251,6 +255,17 @@ mod tests {
 
     fn parse(text: &str) -> Result<A121Config, safenav_runtime::config::ConfigError> {
         safenav_runtime::config::parse::<A121Config>(text, Path::new("a121.toml"))
+    }
+
+    #[test]
+    fn cfar_lengths_beyond_the_sweep_are_refused() {
+        for (key, v) in
+            [("cfar_window_m", "1e300"), ("cfar_guard_m", "1e300"), ("cfar_window_m", "nan"), ("cfar_guard_m", "-0.1")]
+        {
+            let text = format!("{key} = {v}\n");
+            let e = safenav_runtime::config::parse::<A121Config>(&text, std::path::Path::new("a.toml"));
+            assert!(e.expect_err(&text).to_string().contains(key), "{text}");
+        }
     }
 
     #[test]

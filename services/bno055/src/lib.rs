@@ -6,7 +6,7 @@
 
 pub mod protocol;
 
-use safenav_runtime::config::{Config, Invalid, positive};
+use safenav_runtime::config::{Config, Invalid, in_range};
 use serde::Deserialize;
 
 /// `config/bno055.toml`.
@@ -14,6 +14,7 @@ use serde::Deserialize;
 #[serde(default, deny_unknown_fields)]
 pub struct Bno055Config {
     pub baud: u32,
+    /// Samples read per second, 1 to 100 (the chip fuses at 100 Hz).
     pub rate_hz: f64,
     /// How long to wait for an answer to one frame (ms).
     pub response_timeout_ms: u64,
@@ -39,10 +40,9 @@ impl Default for Bno055Config {
 
 impl Config for Bno055Config {
     fn validate(&self) -> Result<(), Invalid> {
-        positive("rate_hz", self.rate_hz)?;
-        if self.rate_hz > 100.0 {
-            return Err(Invalid::new("rate_hz", "the BNO055 fuses at 100 Hz: at most 100"));
-        }
+        // At least 1 Hz: slower is no IMU for a 10 Hz loop (and 1e-300 overflowed the
+        // period's Duration); at most the 100 Hz the BNO055 fuses at.
+        in_range("rate_hz", self.rate_hz, 1.0, 100.0)?;
         if self.baud == 0 {
             return Err(Invalid::new("baud", "must be > 0"));
         }
@@ -60,5 +60,14 @@ mod shipped_config {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/bno055.toml");
         let cfg: super::Bno055Config = safenav_runtime::config::load(Some(&path)).unwrap();
         assert_eq!(cfg, super::Bno055Config::default());
+    }
+
+    #[test]
+    fn a_rate_that_is_no_imu_is_refused() {
+        for v in ["1e-300", "0.5", "nan", "1e300"] {
+            let text = format!("rate_hz = {v}\n");
+            let e = safenav_runtime::config::parse::<super::Bno055Config>(&text, std::path::Path::new("b.toml"));
+            assert!(e.expect_err(v).to_string().contains("rate_hz"), "{v}");
+        }
     }
 }

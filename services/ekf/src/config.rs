@@ -2,7 +2,7 @@
 
 use crate::filter::FilterNoise;
 use crate::tracker::TrackerConfig;
-use safenav_runtime::config::{Config, Invalid, non_negative, positive};
+use safenav_runtime::config::{Config, Invalid, in_range, non_negative, positive};
 use serde::Deserialize;
 
 /// Where the published position and velocity come from.
@@ -107,6 +107,46 @@ impl Config for EkfConfig {
         if self.tracker.min_cluster_points == 0 {
             return Err(Invalid::new("tracker.min_cluster_points", "must be at least 1"));
         }
+        // Every other number, finite and in a range that means something (a NaN width
+        // crash-looped a live EKF; a NaN start published NaN states with health "Ok").
+        in_range("start[0]", self.start[0], -1e4, 1e4)?;
+        in_range("start[1]", self.start[1], -1e4, 1e4)?;
+        in_range("start[2]", self.start[2], -360.0, 360.0)?;
+        in_range("zupt_after_s", self.zupt_after_s, 0.0, 60.0)?;
+        in_range("filter.jerk", self.filter.jerk, 0.0, 1e3)?;
+        in_range("filter.bias_walk", self.filter.bias_walk, 0.0, 1.0)?;
+        in_range("filter.floor", self.filter.floor, 0.0, 1.0)?;
+        let t = &self.tracker;
+        in_range("tracker.cluster_gap_m", t.cluster_gap_m, 0.01, 2.0)?;
+        in_range("tracker.max_obstacle_width_m", t.max_obstacle_width_m, 0.05, 10.0)?;
+        in_range("tracker.accel_noise", t.accel_noise, 0.0, 100.0)?;
+        in_range("tracker.gate_2d", t.gate_2d, 0.1, 1e3)?;
+        in_range("tracker.gate_1d", t.gate_1d, 0.1, 1e3)?;
+        in_range("tracker.tentative_s", t.tentative_s, 0.0, 60.0)?;
+        in_range("tracker.blind_coast_s", t.blind_coast_s, 0.0, 600.0)?;
+        in_range("tracker.coast_s", t.coast_s, 0.0, 600.0)?;
+        in_range("tracker.structure_range_m", t.structure_range_m, 0.0, 100.0)?;
+        in_range("tracker.structure_memory_s", t.structure_memory_s, 0.0, 3600.0)?;
+        in_range("tracker.birth_range_m", t.birth_range_m, 0.0, 100.0)?;
+        let r = &t.range_only;
+        in_range("tracker.range_only.bearing_step_deg", r.bearing_step_deg, 0.1, 30.0)?;
+        in_range("tracker.range_only.gate_m", r.gate_m, 1e-3, 1.0)?;
+        in_range("tracker.range_only.sigma_m", r.sigma_m, 1e-4, 1.0)?;
+        in_range("tracker.range_only.chi2_margin", r.chi2_margin, 0.1, 1e4)?;
+        in_range("tracker.range_only.forget", r.forget, 0.0, 1.0)?;
+        in_range("tracker.range_only.collapse_m", r.collapse_m, 1e-3, 1.0)?;
+        in_range("tracker.range_only.collapse_baseline_m", r.collapse_baseline_m, 0.0, 10.0)?;
+        in_range("tracker.range_only.collapse_inside_deg", r.collapse_inside_deg, 0.0, 90.0)?;
+        in_range("tracker.range_only.collapse_range_m", r.collapse_range_m, 0.0, 100.0)?;
+        in_range("tracker.range_only.memory_s", r.memory_s, 0.0, 600.0)?;
+        in_range("tracker.range_only.publish_spacing_m", r.publish_spacing_m, 0.01, 1.0)?;
+        in_range("tracker.range_only.publish_range_m", r.publish_range_m, 0.0, 100.0)?;
+        if r.misses_to_drop == 0 {
+            return Err(Invalid::new("tracker.range_only.misses_to_drop", "must be at least 1"));
+        }
+        if !(1..=100_000).contains(&r.max_particles) {
+            return Err(Invalid::new("tracker.range_only.max_particles", "must be 1..=100000"));
+        }
         Ok(())
     }
 }
@@ -125,6 +165,21 @@ mod tests {
             (cfg.start, cfg.publish_period_ms, cfg.zupt_after_s),
             (d.start, d.publish_period_ms, d.zupt_after_s)
         );
+    }
+
+    #[test]
+    fn nan_and_absurd_numbers_are_refused_by_key() {
+        for (text, key) in [
+            ("[tracker]\nmax_obstacle_width_m = nan\n", "tracker.max_obstacle_width_m"),
+            ("start = [nan, 0.0, 0.0]\n", "start[0]"),
+            ("[tracker]\ngate_2d = inf\n", "tracker.gate_2d"),
+            ("[tracker.range_only]\nforget = 2.0\n", "tracker.range_only.forget"),
+            ("zupt_after_s = -1.0\n", "zupt_after_s"),
+        ] {
+            let e = safenav_runtime::config::parse::<super::EkfConfig>(text, std::path::Path::new("e.toml"));
+            let msg = e.expect_err(text).to_string();
+            assert!(msg.contains(key), "{text}: {msg}");
+        }
     }
 
     #[test]

@@ -21,8 +21,8 @@ pub struct ConsistencyArgs {
     /// Scenario name (config/scenarios/NAME.toml) or path of a scenario file.
     #[arg(long, default_value = "experiment")]
     pub scenario: String,
-    /// Monte-Carlo runs, each with its own noise seed.
-    #[arg(long, default_value_t = 30)]
+    /// Monte-Carlo runs, each with its own noise seed (2 to 10000).
+    #[arg(long, default_value_t = 30, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(2..=10_000))]
     pub runs: usize,
     /// Seed of the first run (the others follow it).
     #[arg(long, default_value_t = 1)]

@@ -83,7 +83,8 @@ pub struct RunArgs {
     /// After the run, the EKF's Monte-Carlo consistency test on its scenario (`safenav
     /// consistency`, fast mode, this many seeds; 0: none) goes into the report with its
     /// figure nees_mc.png. scripts/run.sh sets 20.
-    #[arg(long, env = "SAFENAV_CONSISTENCY_RUNS", default_value_t = 0)]
+    #[arg(long, env = "SAFENAV_CONSISTENCY_RUNS", default_value_t = 0,
+          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(0..=10_000))]
     pub consistency_runs: usize,
     /// The iceoryx2 domain of the stack (default `run<pid>`); `safenav faults` gives each of
     /// its runs its own, so one run's files cannot hide another's leak.
@@ -159,6 +160,30 @@ impl Supervised {
 }
 
 /// The binaries live next to this one (target/release or the install prefix).
+impl Drop for Supervised {
+    /// A process still ours when its handle goes (the launcher failed after starting it:
+    /// an unwritable log, devices that never appeared, IPC refused) is stopped, not left
+    /// running under PID 1: SIGTERM, half a second, SIGKILL. `stop_all` has already taken
+    /// the children of a run that ended normally.
+    fn drop(&mut self) {
+        let Some(mut c) = self.child.take() else { return };
+        if matches!(c.try_wait(), Ok(Some(_))) {
+            return;
+        }
+        // SAFETY: kill(2) on our own, not yet reaped child.
+        unsafe {
+            libc::kill(c.id() as i32, libc::SIGCONT);
+            libc::kill(c.id() as i32, libc::SIGTERM);
+        }
+        let deadline = Instant::now() + Duration::from_millis(500);
+        while Instant::now() < deadline && matches!(c.try_wait(), Ok(None)) {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let _ = c.kill();
+        let _ = c.wait();
+    }
+}
+
 fn sibling(name: &str) -> PathBuf {
     let exe = std::env::current_exe().unwrap_or_else(|_| PathBuf::from(name));
     exe.parent().map_or_else(|| PathBuf::from(name), |d| d.join(name))
@@ -1121,6 +1146,31 @@ fn report_markdown(r: &serde_json::Value) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A launcher that fails after starting a child leaves no orphan: dropping the handle
+    /// stops the process (it was left under PID 1 before).
+    #[test]
+    fn a_dropped_supervised_process_is_stopped() {
+        let dir = std::env::temp_dir().join(format!("safenav-orphan-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut p = Supervised {
+            name: "sleeper",
+            program: PathBuf::from("sleep"),
+            args: vec!["30".into()],
+            child: None,
+            restarts: 0,
+            log: dir.join("sleeper.log"),
+        };
+        p.spawn("unused").unwrap();
+        let pid = p.pid().unwrap() as i32;
+        let t = Instant::now();
+        drop(p);
+        assert!(t.elapsed() < Duration::from_secs(2), "stopping took {:?}", t.elapsed());
+        // SAFETY: signal 0 only asks whether the process exists.
+        let alive = unsafe { libc::kill(pid, 0) } == 0;
+        assert!(!alive, "pid {pid} outlived its handle");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     /// The report's estimation figures on a fast run of the paper's experiment: the pose
     /// NEES never overconfident, the heading consistent, and the paper's IMU-only dead

@@ -99,9 +99,28 @@ impl PtyLink {
         master.set_timeout(Duration::from_millis(1)).map_err(|e| io::Error::other(e.to_string()))?;
         let slave_path = slave.name().ok_or_else(|| io::Error::other("pty without a slave name"))?;
         drop(slave);
-        let _ = std::fs::remove_file(link);
+        Self::clear_for_link(link)?;
         std::os::unix::fs::symlink(&slave_path, link)?;
         Ok((master, slave_path))
+    }
+
+    /// Makes room for the link at `link`: nothing there, or a symlink to a pty (a previous
+    /// emulator's, live or dead) that may go. Anything else is the user's and is kept: the
+    /// link used to replace whatever file stood at the path.
+    fn clear_for_link(link: &Path) -> io::Result<()> {
+        match std::fs::symlink_metadata(link) {
+            Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(()),
+            Err(e) => Err(io::Error::new(e.kind(), format!("{}: {e}", link.display()))),
+            Ok(m)
+                if m.file_type().is_symlink() && std::fs::read_link(link).is_ok_and(|t| t.starts_with("/dev/pts/")) =>
+            {
+                std::fs::remove_file(link)
+            }
+            Ok(_) => Err(io::Error::new(
+                io::ErrorKind::AlreadyExists,
+                format!("{} exists and is not a link to a pty; refusing to replace it", link.display()),
+            )),
+        }
     }
 
     pub fn slave_path(&self) -> &str {
@@ -282,6 +301,30 @@ fn damage(mut bytes: Vec<u8>, faults: &[Fault], now: f64, rng: &mut impl rand::R
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_link_replaces_an_old_pty_link_and_nothing_else() {
+        let dir = std::env::temp_dir().join(format!("safenav-link-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // A user's file at the path: refused, kept.
+        let file = dir.join("notes.txt");
+        std::fs::write(&file, "keep me").unwrap();
+        let e = PtyLink::open(&file).err().expect("a regular file is not replaced");
+        assert!(e.to_string().contains("notes.txt") && e.to_string().contains("refusing"), "{e}");
+        assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep me");
+        // A symlink somewhere else than a pty: refused, kept.
+        let other = dir.join("other");
+        std::os::unix::fs::symlink(&file, &other).unwrap();
+        assert!(PtyLink::open(&other).is_err());
+        assert_eq!(std::fs::read_link(&other).unwrap(), file);
+        // A dead emulator's link to a pty: replaced.
+        let stale = dir.join("stale");
+        std::os::unix::fs::symlink("/dev/pts/987654", &stale).unwrap();
+        let pty = PtyLink::open(&stale).unwrap();
+        assert_eq!(std::fs::read_link(&stale).unwrap().to_string_lossy(), pty.slave_path());
+        drop(pty);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn a_client_that_leaves_leaves_a_fresh_pty_at_the_link() {
