@@ -2,7 +2,7 @@
 
 use crate::filter::FilterNoise;
 use crate::tracker::TrackerConfig;
-use safenav_runtime::config::{Config, Invalid, in_range, non_negative, positive};
+use safenav_runtime::config::{Config, Invalid, in_range, positive};
 use serde::Deserialize;
 
 /// Where the published position and velocity come from.
@@ -101,8 +101,6 @@ impl Config for EkfConfig {
         positive("tracker.coast_s", self.tracker.coast_s)?;
         positive("tracker.hidden_velocity_tau_s", self.tracker.hidden_velocity_tau_s)?;
         positive("tracker.structure_spacing_m", self.tracker.structure_spacing_m)?;
-        non_negative("tracker.structure_range_m", self.tracker.structure_range_m)?;
-        non_negative("tracker.structure_memory_s", self.tracker.structure_memory_s)?;
         positive("tracker.birth_range_m", self.tracker.birth_range_m)?;
         if self.tracker.min_cluster_points == 0 {
             return Err(Invalid::new("tracker.min_cluster_points", "must be at least 1"));

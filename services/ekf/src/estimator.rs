@@ -507,19 +507,21 @@ impl Estimator {
         let mut pieces = Vec::new();
         self.tracker.range_only.pieces(&mut pieces);
         let publish_range = self.tracker.cfg.range_only.publish_range_m;
-        let within = |a: &&crate::range_only::ArcPiece| {
-            (a.center[0] - robot.x).hypot(a.center[1] - robot.y) - a.radius <= publish_range
-        };
-        tracks.extend(pieces.iter().filter(within).map(|a| ObstacleTrack {
-            id: a.hypothesis,
-            last_sensor: SensorKind::RadarArc.code(),
-            position: a.center,
-            radius_m: a.radius,
-            age_s: (t_now - a.born_s).max(0.0),
-            since_update_s: (t_now - a.supported_s).max(0.0),
-            range_m: (a.center[0] - robot.x).hypot(a.center[1] - robot.y) - a.radius,
-            ..ObstacleTrack::default()
-        }));
+        tracks.extend(
+            pieces
+                .iter()
+                .map(|a| ObstacleTrack {
+                    id: a.hypothesis,
+                    last_sensor: SensorKind::RadarArc.code(),
+                    position: a.center,
+                    radius_m: a.radius,
+                    age_s: (t_now - a.born_s).max(0.0),
+                    since_update_s: (t_now - a.supported_s).max(0.0),
+                    range_m: (a.center[0] - robot.x).hypot(a.center[1] - robot.y) - a.radius,
+                    ..ObstacleTrack::default()
+                })
+                .filter(|a| a.range_m <= publish_range),
+        );
         tracks[first_structure..].sort_by(|a, b| a.range_m.total_cmp(&b.range_m));
         tracks.truncate(MAX_TRACKS);
         // The fused d: to the nearest obstacle the estimate holds, an arc's nearest piece

@@ -158,7 +158,8 @@ pub struct RangeOnly {
     next_id: u32,
 }
 
-fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
+/// Distance between two points (m).
+pub(crate) fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
     (a[0] - b[0]).hypot(a[1] - b[1])
 }
 
@@ -206,11 +207,13 @@ impl RangeOnly {
         let mut supported = vec![false; frame.ranges.len()];
         let mut support_of: Vec<u32> = Vec::new();
         let (forget, sigma2) = (self.cfg.forget.clamp(0.0, 1.0), self.cfg.sigma_m.max(1e-4).powi(2));
-        for q in &mut self.particles {
+        let visible: Vec<bool> = self
+            .particles
+            .iter()
+            .map(|q| observable(dist(q.p, origin)) && in_cone(q.p, &frame.sensor, frame.fov_rad))
+            .collect();
+        for (q, _) in self.particles.iter_mut().zip(&visible).filter(|(_, v)| **v) {
             let d = dist(q.p, origin);
-            if !(observable(d) && in_cone(q.p, &frame.sensor, frame.fov_rad)) {
-                continue;
-            }
             let best =
                 frame.ranges.iter().enumerate().map(|(i, &r)| (i, (r - d).abs())).min_by(|a, b| a.1.total_cmp(&b.1));
             match best {
@@ -227,10 +230,8 @@ impl RangeOnly {
         support_of.dedup();
         // A hypothesis is one object, and one that echoed is in the cone: its particles
         // outside the cone (or its range) are not where it is.
-        for q in &mut self.particles {
-            let d = dist(q.p, origin);
-            let visible = observable(d) && in_cone(q.p, &frame.sensor, frame.fov_rad);
-            if !visible && support_of.binary_search(&q.hypothesis).is_ok() {
+        for (q, _) in self.particles.iter_mut().zip(&visible).filter(|(_, v)| !**v) {
+            if support_of.binary_search(&q.hypothesis).is_ok() {
                 q.misses += 1;
             }
         }
@@ -306,10 +307,7 @@ impl RangeOnly {
             let oldest = self.hypotheses.remove(0).id;
             self.particles.retain(|q| q.hypothesis != oldest);
         }
-        let mut with: Vec<u32> = self.particles.iter().map(|q| q.hypothesis).collect();
-        with.sort_unstable();
-        with.dedup();
-        self.hypotheses.retain(|h| with.binary_search(&h.id).is_ok());
+        self.drop_empty_hypotheses();
     }
 
     fn collapse(&mut self, pose: &Pose2D, fov: f64) -> Vec<Collapsed> {
@@ -349,14 +347,19 @@ impl RangeOnly {
         (c, spread)
     }
 
-    /// Removes the particles that `clear` says a sensor has seen free (a LiDAR ray passed
-    /// beyond them) or that something else now explains.
-    pub fn clear(&mut self, clear: impl Fn([f64; 2]) -> bool) {
-        self.particles.retain(|q| !clear(q.p));
+    /// Drops the hypotheses that have no particle left.
+    fn drop_empty_hypotheses(&mut self) {
         let mut with: Vec<u32> = self.particles.iter().map(|q| q.hypothesis).collect();
         with.sort_unstable();
         with.dedup();
         self.hypotheses.retain(|h| with.binary_search(&h.id).is_ok());
+    }
+
+    /// Removes the particles that `clear` says a sensor has seen free (a LiDAR ray passed
+    /// beyond them) or that something else now explains.
+    pub fn clear(&mut self, clear: impl Fn([f64; 2]) -> bool) {
+        self.particles.retain(|q| !clear(q.p));
+        self.drop_empty_hypotheses();
     }
 
     /// Every hypothesis as discs that together cover all its particles: points about

@@ -7,7 +7,7 @@
 //! tentative track not seen for `tentative_s`, a confirmed one not updated for `coast_s`,
 //! or `blind_coast_s` while it sits where the LiDAR cannot see (its blanked sector).
 
-use crate::range_only::{Collapsed, Frame, RangeOnly, RangeOnlyConfig};
+use crate::range_only::{Collapsed, Frame, RangeOnly, RangeOnlyConfig, dist};
 use ipc_types::{LidarScan, Pose2D, SensorKind};
 use nalgebra::{Matrix2, Matrix4, SMatrix, Vector2, Vector4};
 
@@ -253,10 +253,6 @@ struct Placed {
     /// Where the sensor was (line of sight for the circle fit).
     origin: [f64; 2],
     range: f64,
-}
-
-fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
-    (a[0] - b[0]).hypot(a[1] - b[1])
 }
 
 /// Principal axis fit of points: (centroid, unit direction, extent along it, RMS distance
@@ -583,12 +579,12 @@ const EXPLAINED_WITHIN_M: f64 = 0.1;
 impl Tracker {
     pub fn new(cfg: TrackerConfig) -> Self {
         Self {
-            cfg: cfg.clone(),
+            range_only: RangeOnly::new(cfg.range_only.clone()),
+            cfg,
             tracks: Vec::new(),
             structure: Vec::new(),
             wall_runs: Vec::new(),
             wall_runs_s: f64::NEG_INFINITY,
-            range_only: RangeOnly::new(cfg.range_only.clone()),
             next_id: 1,
             now_s: 0.0,
         }

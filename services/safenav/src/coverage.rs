@@ -62,11 +62,16 @@ pub fn to_json(l: &SensorLayout) -> Value {
         "uncovered_deg": uncovered.iter().map(deg).collect::<Vec<_>>(),
         "uncovered_total_deg": (total * 10.0).round() / 10.0,
         "ahead_deg": ahead.iter().map(deg).collect::<Vec<_>>(),
-        "warning": warning(&ahead),
+        "warning": warning_of(&ahead),
     })
 }
 
-fn warning(ahead: &[BearingInterval]) -> Option<String> {
+/// The warning for a layout whose uncovered bearings face the direction of travel.
+pub fn warning(l: &SensorLayout) -> Option<String> {
+    warning_of(&l.uncovered_ahead(AHEAD_DEG.to_radians()))
+}
+
+fn warning_of(ahead: &[BearingInterval]) -> Option<String> {
     if ahead.is_empty() {
         return None;
     }
@@ -114,7 +119,7 @@ pub fn run(args: &CoverageArgs) -> i32 {
         println!("{}", to_json(&l));
     } else {
         println!("{}", line(&l));
-        if let Some(w) = warning(&l.uncovered_ahead(AHEAD_DEG.to_radians())) {
+        if let Some(w) = warning(&l) {
             println!("warning: {w}");
         }
     }

@@ -563,13 +563,7 @@ fn blind_spot_error(d: &Data, root: &Area<'_>) -> Result<Drawn, Box<dyn std::err
     let rec = d.rec;
     // Every 0.1 s an obstacle is in the sector within 2 m, what the estimate represented
     // there (misses drawn at 2 m, never left out), and the LiDAR's nearest return then.
-    let steps = crate::evaluate::blind_sector_steps(
-        &rec.truth,
-        &rec.states,
-        &d.sc.world().walls,
-        |b| d.sc.in_blind_sector(b),
-        |ns| d.t(ns),
-    );
+    let steps = crate::run::blind_steps(d.sc, rec, |ns| d.t(ns));
     let lidar: Vec<(f64, f64)> = rec
         .lidar_min
         .iter()

@@ -159,7 +159,6 @@ impl Supervised {
     }
 }
 
-/// The binaries live next to this one (target/release or the install prefix).
 impl Drop for Supervised {
     /// A process still ours when its handle goes (the launcher failed after starting it:
     /// an unwritable log, devices that never appeared, IPC refused) is stopped, not left
@@ -184,6 +183,7 @@ impl Drop for Supervised {
     }
 }
 
+/// The binaries live next to this one (target/release or the install prefix).
 fn sibling(name: &str) -> PathBuf {
     let exe = std::env::current_exe().unwrap_or_else(|_| PathBuf::from(name));
     exe.parent().map_or_else(|| PathBuf::from(name), |d| d.join(name))
@@ -236,7 +236,7 @@ pub fn execute(args: &RunArgs, shutdown: &Shutdown) -> Result<Executed, Box<dyn 
         }
     };
     let layout = crate::coverage::layout(&scenario.lidar_driver(), &scenario.radar_driver());
-    if let Some(w) = crate::coverage::to_json(&layout)["warning"].as_str() {
+    if let Some(w) = crate::coverage::warning(&layout) {
         tracing::warn!(scenario = %scenario.name, "sensor coverage: {w}");
     }
     let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
@@ -255,7 +255,6 @@ pub fn execute(args: &RunArgs, shutdown: &Shutdown) -> Result<Executed, Box<dyn 
     }
     let domain_name = args.domain.clone().unwrap_or_else(|| format!("run{}", std::process::id()));
     let domain = Domain::new(&domain_name)?;
-
     let configs = write_configs(&scenario, &cfg_dir)?;
     let s = |v: &str| v.to_string();
     let dev_s = dev.to_string_lossy().into_owned();
@@ -839,7 +838,7 @@ pub(crate) fn build_report(
     }
     // The blind sector, every 0.1 s an obstacle is in it within 2 m: what the estimate
     // represented there against the truth, steps with nothing represented included.
-    let blind = blind_steps(sc, rec);
+    let blind = blind_steps(sc, rec, |ns| rec.secs(ns));
     let blind_ekf: Vec<f64> = blind.iter().map(|b| b.error_m()).collect();
     let blind_covered = blind.iter().filter(|b| b.covered()).count();
     for &LidarMin { stamp_ns: stamp, range_m: lidar_min } in &rec.lidar_min {
@@ -916,15 +915,15 @@ pub(crate) fn build_report(
     })
 }
 
-/// The paper's IMU-only dead reckoning, integrated from the recorded IMU samples of this
-/// same run, against the ground truth at each sample.
 /// The blind-sector evaluation of a run ([`evaluate::blind_sector_steps`]) with the
-/// scenario's blanked sector and walls; also what the Fig. 4 plots draw.
-pub fn blind_steps(sc: &Scenario, rec: &Record) -> Vec<evaluate::BlindStep> {
+/// scenario's blanked sector and walls, its times by `secs`; also what the Fig. 4 plot draws.
+pub fn blind_steps(sc: &Scenario, rec: &Record, secs: impl Fn(u64) -> f64) -> Vec<evaluate::BlindStep> {
     let walls = sc.world().walls;
-    evaluate::blind_sector_steps(&rec.truth, &rec.states, &walls, |b| sc.in_blind_sector(b), |ns| rec.secs(ns))
+    evaluate::blind_sector_steps(&rec.truth, &rec.states, &walls, |b| sc.in_blind_sector(b), secs)
 }
 
+/// The paper's IMU-only dead reckoning, integrated from the recorded IMU samples of this
+/// same run, against the ground truth at each sample.
 fn imu_only_errors(sc: &Scenario, rec: &Record) -> Vec<f64> {
     let mut dr = safenav_ekf::baseline::ImuDeadReckoning::new([sc.robot.start[0], sc.robot.start[1]]);
     let start_yaw = sc.robot.start[2].to_radians();
