@@ -479,7 +479,7 @@ impl Estimator {
                     id: t.id,
                     last_sensor: t.last_sensor.code(),
                     position: t.center(),
-                    velocity: significant_velocity(t),
+                    velocity: significant_velocity(t, t_now),
                     radius_m: t.radius,
                     covariance: cov,
                     age_s: (t_now - t.born_s).max(0.0),
@@ -539,10 +539,24 @@ impl Estimator {
     }
 }
 
-/// A track's velocity if it is distinguishable from standing still (χ², 2 dof, 95 %),
-/// else zero: noise on a post's fitted centre must not make the controller dodge a
-/// motion that is not there. The covariance is published as is.
-fn significant_velocity(t: &crate::tracker::Track) -> [f64; 2] {
+/// Below this (m/s), a displacement fit does not count as motion.
+const LEAST_MOVING_MPS: f64 = 0.1;
+
+/// A track's velocity if it is distinguishable from standing still, else zero: noise on a
+/// post's fitted centre must not make the controller dodge a motion that is not there.
+/// Moving is: the fit to its measured centres over 1.5 s ([`Track::displacement_velocity`])
+/// is at least 0.1 m/s and 3 σ (that fit's velocity is published), or the filter's own
+/// velocity passes χ² (2 dof, 95 %) against its covariance (published). The covariance is
+/// published as is.
+///
+/// [`Track::displacement_velocity`]: crate::tracker::Track::displacement_velocity
+fn significant_velocity(t: &crate::tracker::Track, now_s: f64) -> [f64; 2] {
+    if let Some((v, sigma)) = t.displacement_velocity(now_s) {
+        let speed = v[0].hypot(v[1]);
+        if speed >= LEAST_MOVING_MPS && speed >= 3.0 * sigma {
+            return v;
+        }
+    }
     let v = nalgebra::Vector2::new(t.x[2], t.x[3]);
     let pv = t.p.fixed_view::<2, 2>(2, 2).into_owned();
     match pv.try_inverse() {

@@ -97,6 +97,39 @@ pub struct Detection {
 }
 
 /// The returns of a partly hidden cluster, for a fit with the track's own radius.
+/// Clusters at least this wide (m) have their radius from a circle fit ([`fit_circle`]).
+const FIT_CIRCLE_WIDTH_M: f64 = 0.3;
+
+/// Centre and radius of the circle through `points` (geometric least squares, Gauss–Newton
+/// from `start`), and the RMS distance of the points from it; `None` when they do not fix
+/// it (fewer than 8, or no settling).
+fn fit_circle(points: &[[f64; 2]], start: [f64; 2], r0: f64) -> Option<([f64; 2], f64, f64)> {
+    if points.len() < 8 {
+        return None;
+    }
+    let mut x = nalgebra::Vector3::new(start[0], start[1], r0);
+    for _ in 0..12 {
+        let mut jtj = nalgebra::Matrix3::zeros();
+        let mut jtr = nalgebra::Vector3::zeros();
+        for p in points {
+            let (dx, dy) = (p[0] - x[0], p[1] - x[1]);
+            let n = dx.hypot(dy).max(1e-9);
+            let j = nalgebra::Vector3::new(-dx / n, -dy / n, -1.0);
+            jtj += j * j.transpose();
+            jtr += j * (n - x[2]);
+        }
+        let step = jtj.try_inverse()? * jtr;
+        x -= step;
+        if step.norm() < 1e-6 {
+            break;
+        }
+    }
+    let rms = (points.iter().map(|p| ((p[0] - x[0]).hypot(p[1] - x[1]) - x[2]).powi(2)).sum::<f64>()
+        / points.len() as f64)
+        .sqrt();
+    (x.iter().all(|v| v.is_finite()) && x[2] > 0.0).then_some(([x[0], x[1]], x[2], rms))
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct PartialView {
     pub points: Vec<[f64; 2]>,
@@ -145,7 +178,15 @@ pub struct Track {
     /// of the object is hidden, do not place a track.
     pub lidar_s: f64,
     pub hits: u32,
+    /// The centres the LiDAR measured for it (whole clusters only), over the last
+    /// [`VELOCITY_WINDOW_S`]: [`Track::displacement_velocity`].
+    pub history: std::collections::VecDeque<(f64, [f64; 2])>,
 }
+
+/// Span of measured centres (s) that [`Track::displacement_velocity`] fits.
+pub const VELOCITY_WINDOW_S: f64 = 1.5;
+/// σ (m) of one measured centre in that fit: the LiDAR's σ and 2 cm for the cluster's fit.
+const CENTRE_SIGMA_M: f64 = 0.036;
 
 /// How long after the LiDAR last placed a track it counts as hidden (s): its velocity
 /// then decays, and the radar may update it a little outside its cone.
@@ -163,6 +204,35 @@ impl Track {
 
     pub fn center(&self) -> [f64; 2] {
         [self.x[0], self.x[1]]
+    }
+
+    /// The velocity of a straight-line fit to the measured centres of the last
+    /// [`VELOCITY_WINDOW_S`] (least squares per axis) and the σ of each component, when at
+    /// least 4 centres over 0.5 s are there. The filter's own velocity is uncertain by
+    /// ±0.24 m/s at the shipped acceleration noise (its steady state), so a person walking
+    /// at 0.3 m/s is not distinguishable from standing still by it; over 1.5 s of centres
+    /// the fit's σ is about 0.03 m/s. `None` too once the LiDAR has not measured it for
+    /// [`HIDDEN_AFTER_S`] at `now_s` (hidden, its velocity decays instead).
+    pub fn displacement_velocity(&self, now_s: f64) -> Option<([f64; 2], f64)> {
+        let n = self.history.len();
+        let (t0, t1) = (self.history.front()?.0, self.history.back()?.0);
+        if n < 4 || t1 - t0 < 0.5 || now_s - t1 > HIDDEN_AFTER_S {
+            return None;
+        }
+        let tm = self.history.iter().map(|h| h.0).sum::<f64>() / n as f64;
+        let xm = self.history.iter().map(|h| h.1[0]).sum::<f64>() / n as f64;
+        let ym = self.history.iter().map(|h| h.1[1]).sum::<f64>() / n as f64;
+        let stt: f64 = self.history.iter().map(|h| (h.0 - tm).powi(2)).sum();
+        let stx: f64 = self.history.iter().map(|h| (h.0 - tm) * (h.1[0] - xm)).sum();
+        let sty: f64 = self.history.iter().map(|h| (h.0 - tm) * (h.1[1] - ym)).sum();
+        (stt > 0.0).then(|| ([stx / stt, sty / stt], CENTRE_SIGMA_M / stt.sqrt()))
+    }
+
+    fn remember(&mut self, now: f64, center: [f64; 2]) {
+        self.history.push_back((now, center));
+        while self.history.front().is_some_and(|h| now - h.0 > VELOCITY_WINDOW_S) {
+            self.history.pop_front();
+        }
     }
 }
 
@@ -493,6 +563,21 @@ pub fn detect_moving(
                 return None;
             }
             let radius = if angular { covering.min(cfg.max_obstacle_width_m / 2.0) } else { radius };
+            // A round one seen whole: the chord between its outermost returns is shorter than
+            // its diameter (the returns near the tangent points, at grazing incidence, are
+            // few), which made a 0.30 m post 0.25 m. A circle fitted to the returns gives
+            // its radius when it fits them (RMS within the LiDAR's σ) and says it is larger
+            // (a smaller one is never taken: the chord's covers what is seen).
+            // Only wide ones: on small posts the fit's noise split one object into two tracks.
+            let fits = !(angular || open) && width >= FIT_CIRCLE_WIDTH_M;
+            let (center, radius) = match (!fits, if fits { fit_circle(&world, center, radius) } else { None }) {
+                (false, Some((c, r, rms)))
+                    if rms <= 1.5 * sigma && r > radius && r <= 1.5 * radius && r <= cfg.max_obstacle_width_m / 2.0 =>
+                {
+                    (c, r)
+                }
+                _ => (center, radius),
+            };
             let partial = open.then(|| PartialView { points: world.clone() });
             Some(Detection { center, radius, partial })
         })
@@ -669,7 +754,11 @@ impl Tracker {
                             self.correct_center(ti, c, cov + r_fit, None);
                         }
                     }
-                    _ => self.correct_center(ti, d.center, r_fit, Some(d.radius)),
+                    _ => {
+                        self.correct_center(ti, d.center, r_fit, Some(d.radius));
+                        let now = self.now_s;
+                        self.tracks[ti].remember(now, d.center);
+                    }
                 }
             }
         }
@@ -718,6 +807,7 @@ impl Tracker {
             born_s: self.now_s,
             updated_s: self.now_s,
             lidar_s: self.now_s,
+            history: std::collections::VecDeque::from([(self.now_s, d.center)]),
             hits: 1,
         });
         self.next_id += 1;
@@ -783,6 +873,7 @@ impl Tracker {
             // Never placed by the LiDAR: hidden from the start.
             lidar_s: f64::NEG_INFINITY,
             hits: 2,
+            history: std::collections::VecDeque::new(),
         });
         self.next_id += 1;
     }
@@ -1021,6 +1112,71 @@ impl Tracker {
 mod tests {
     use super::*;
     use ipc_types::LidarPoint;
+
+    /// Gaussian-ish noise from a seed (sum of uniforms), σ = `sigma`.
+    fn noise(seed: &mut u64, sigma: f64) -> f64 {
+        let mut sum = 0.0;
+        for _ in 0..12 {
+            *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            sum += (*seed >> 11) as f64 / (1u64 << 53) as f64;
+        }
+        (sum - 6.0) * sigma
+    }
+
+    /// A person walking at 0.3 m/s is moving by the fit to 1.5 s of measured centres
+    /// (the filter's own velocity σ, 0.24 m/s, could not tell); a post whose centres
+    /// jitter by the LiDAR's noise is not; and a track the LiDAR no longer measures has
+    /// no fitted velocity.
+    #[test]
+    fn the_fit_to_measured_centres_tells_a_walker_from_a_post() {
+        let mut seed = 7;
+        let mut walker = Track {
+            id: 1,
+            x: Vector4::zeros(),
+            p: Matrix4::identity(),
+            radius: 0.2,
+            last_sensor: SensorKind::Lidar,
+            born_s: 0.0,
+            updated_s: 0.0,
+            lidar_s: 0.0,
+            hits: 9,
+            history: std::collections::VecDeque::new(),
+        };
+        let mut post = walker.clone();
+        for k in 0..30 {
+            let t = k as f64 * 0.18;
+            walker.remember(t, [3.0 - 0.3 * t + noise(&mut seed, 0.036), -0.25 + noise(&mut seed, 0.036)]);
+            post.remember(t, [2.0 + noise(&mut seed, 0.036), 0.5 + noise(&mut seed, 0.036)]);
+        }
+        let now = 29.0 * 0.18;
+        let (v, sigma) = walker.displacement_velocity(now).unwrap();
+        assert!((v[0] + 0.3).abs() < 3.0 * sigma && v[1].abs() < 3.0 * sigma, "{v:?} ± {sigma}");
+        assert!(sigma < 0.05, "{sigma}");
+        let (v, sigma) = post.displacement_velocity(now).unwrap();
+        assert!(v[0].hypot(v[1]) < 0.1, "a post moving at {v:?} ± {sigma}");
+        assert!(walker.displacement_velocity(now + 1.0).is_none(), "hidden for 1 s");
+    }
+
+    /// A whole post of radius 0.3 m seen from 1 m: its returns span less than its diameter,
+    /// the circle fit gives its radius.
+    #[test]
+    fn a_circle_fit_recovers_a_wide_posts_radius() {
+        let mut seed = 3;
+        let (c, r) = ([1.3, 0.0], 0.3);
+        let pts: Vec<[f64; 2]> = (-60..=60)
+            .step_by(4)
+            .map(|deg| {
+                let a = std::f64::consts::PI + (deg as f64).to_radians();
+                let rr = r + noise(&mut seed, 0.01);
+                [c[0] + rr * a.cos(), c[1] + rr * a.sin()]
+            })
+            .collect();
+        let chord = (pts[0][0] - pts[pts.len() - 1][0]).hypot(pts[0][1] - pts[pts.len() - 1][1]) / 2.0;
+        assert!(chord < 0.27, "{chord}");
+        let (fc, fr, rms) = fit_circle(&pts, [1.25, 0.0], chord).unwrap();
+        assert!((fr - r).abs() < 0.02 && (fc[0] - c[0]).abs() < 0.02 && fc[1].abs() < 0.02, "{fc:?} {fr}");
+        assert!(rms < 0.02);
+    }
 
     /// A synthetic 720-point scan of circles seen from `robot`, blanked in [0, 90°).
     pub fn scan_of(circles: &[([f64; 2], f64)], robot: &Pose2D, blind: bool) -> Box<LidarScan> {
