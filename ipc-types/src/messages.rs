@@ -350,10 +350,23 @@ code_enum! {
     }
 }
 
+code_enum! {
+    /// Why the controller halted (a [`SolverStatus::Halted`] command): what a user needs to
+    /// tell "wait for the way to clear" from "the goal cannot be reached".
+    HaltReason {
+        /// No way keeping d_safe to the goal in what is known.
+        NoRoute = 1,
+        /// The goal lies within d_safe of an obstacle: stopped at the nearest point reachable.
+        GoalOccupied = 2,
+        /// A way exists, but no motion within the limits keeps d_safe now.
+        Cornered = 3,
+    }
+}
+
 /// The NMPC's output: the first control of the optimal sequence, valid for a short time.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("safenav.ControlCommand.v1")]
+#[type_name("safenav.ControlCommand.v2")]
 pub struct ControlCommand {
     pub header: Header,
     /// Forward speed (m/s).
@@ -370,6 +383,9 @@ pub struct ControlCommand {
     pub status: u32,
     /// Valid entries of `predicted`.
     pub predicted_len: u32,
+    /// A [`HaltReason`] code when `status` is Halted, else 0.
+    pub halt_reason: u32,
+    pub reserved: u32,
     /// Predicted poses (world), `predicted[0]` = the state the solve started from.
     pub predicted: [Pose2D; MAX_PREDICTED],
 }
@@ -386,6 +402,8 @@ impl Default for ControlCommand {
             iterations: 0,
             status: 0,
             predicted_len: 0,
+            halt_reason: 0,
+            reserved: 0,
             predicted: [Pose2D::default(); MAX_PREDICTED],
         }
     }
@@ -675,7 +693,7 @@ assert_layout! {
     RadarDetections => 40 + 24 + 24 + 8 + 16 * RADAR_MAX_PEAKS,
     ObstacleTrack => 8 + 16 + 16 + 8 + 128 + 24,
     StateEstimate => 40 + 24 + 16 + 16 + 16 + 32 + 200 + 8 + 8 + 200 * MAX_TRACKS,
-    ControlCommand => 40 + 32 + 16 + 24 * MAX_PREDICTED,
+    ControlCommand => 40 + 32 + 16 + 8 + 24 * MAX_PREDICTED,
     SafetyState => 40 + 8 + 8 + 8 + 8 * WATCHED_INPUTS,
     AppliedMotion => 40 + 32 + 8 + 8 + 8,
     Health => 40 + 16 + 8 + 40 + 32 + HEALTH_TEXT_LEN,

@@ -80,8 +80,16 @@ impl TestDomain {
             cmd.env(k, v);
         }
         // The safety chain gets the scheduling its systemd unit gives it, where this test
-        // process may give it (CI runs as root): a loaded machine must not make it late.
-        if let Some(priority) = safenav_runtime::realtime::priority_of(&bin.to_string_lossy()) {
+        // process may give it (CI runs as root): a loaded machine must not make it late. A
+        // stand-in gets the priority of the service it stands in for (`--name nmpc`): one
+        // time-shared in the NMPC's place missed the watchdog's 100 ms deadline by a few
+        // milliseconds on a loaded machine, and the test read that as the stack failing.
+        let program = bin.to_string_lossy();
+        let role = match args.iter().position(|a| *a == "--name") {
+            Some(i) if program.ends_with("standin") => args.get(i + 1).map(|n| format!("safenav-{n}")),
+            _ => None,
+        };
+        if let Some(priority) = safenav_runtime::realtime::priority_of(role.as_deref().unwrap_or(&program)) {
             safenav_runtime::realtime::apply(&mut cmd, priority);
         }
         let child = cmd.spawn().unwrap_or_else(|e| panic!("spawning {}: {e}", bin.display()));

@@ -3,6 +3,7 @@
 
 use crate::planner::PlannerSettings;
 use crate::problem::{Bounds, ConstraintMode, Potential, SqpSettings, State, Weights};
+use crate::route::RouteSettings;
 use safenav_runtime::config::{Config, Invalid, in_range, non_negative, positive};
 use serde::Deserialize;
 use std::time::Duration;
@@ -197,6 +198,8 @@ pub struct NmpcConfig {
     pub reference: ReferenceConfig,
     /// The reference replanner ([`crate::planner`]).
     pub planner: PlannerSettings,
+    /// The route planner, for when the replanner finds no passable side ([`crate::route`]).
+    pub route: RouteSettings,
     pub solver: SolverConfig,
 }
 
@@ -349,6 +352,13 @@ impl Config for NmpcConfig {
         non_negative("planner.hysteresis", p.hysteresis)?;
         non_negative("planner.preference", p.preference)?;
         in_range("planner.bend_radius_m", p.bend_radius_m, 0.0, 2.0)?;
+        let q = &self.route;
+        in_range("route.resolution_m", q.resolution_m, 0.01, 0.5)?;
+        in_range("route.replan_period_s", q.replan_period_s, self.model.dt_s, 10.0)?;
+        in_range("route.switch_gain", q.switch_gain, 0.0, 0.9)?;
+        if !(1_000..=1_000_000).contains(&q.max_cells) {
+            return Err(Invalid::new("route.max_cells", format!("must be 1000..=1000000, got {}", q.max_cells)));
+        }
         let s = &self.solver;
         if s.max_iterations == 0 {
             return Err(Invalid::new("solver.max_iterations", "must be at least 1"));
@@ -394,6 +404,9 @@ mod tests {
         assert!(p("[solver]\ntime_limit_ms = 98\n").contains("solver.time_limit_ms"));
         assert!(p("[model]\nhorizn = 3\n").contains("horizn"));
         assert!(p("[cost]\npotential = \"quadratic\"\n").contains("cost.potential"));
+        assert!(p("[route]\nresolution_m = 0.0\n").contains("route.resolution_m"));
+        assert!(p("[route]\nmax_cells = 1e12\n").contains("max_cells"));
+        assert!(p("[route]\nreplan_period_s = inf\n").contains("route.replan_period_s"));
     }
 
     #[test]

@@ -6,8 +6,9 @@ use crate::config::NmpcConfig;
 use crate::planner::{Plan, Planner};
 use crate::problem::{Control, Obstacle, Problem, Solution, SqpStatus, State};
 use crate::reference::{Keep, Polyline, follow_line};
+use crate::route::{Route, RouteError, Router};
 use crate::sqp::Sqp;
-use ipc_types::SolverStatus;
+use ipc_types::{HaltReason, SolverStatus};
 use std::time::{Duration, Instant};
 
 /// What one control step decided.
@@ -28,6 +29,8 @@ pub struct Command {
     pub min_clearance: f64,
     /// Why, when the command is a stop.
     pub message: String,
+    /// Why, when the status is Halted.
+    pub halt_reason: Option<HaltReason>,
 }
 
 /// The controller state kept between steps: the path, the progress along it, the previous
@@ -38,6 +41,21 @@ pub struct Controller {
     path: Option<Polyline>,
     progress: f64,
     planner: Planner,
+    router: Router,
+    /// The route being followed instead of the configured path, when the replanner found no
+    /// passable side.
+    routed: Option<Routed>,
+    /// The configured waypoints (then the goal) not yet passed; the path's vertices at
+    /// `waypoint_s` along it.
+    waypoints: Vec<[f64; 2]>,
+    waypoint_s: Vec<f64>,
+    /// The most progress along the path so far, and the steps since it last grew by
+    /// [`PROGRESS_M`]: a robot that drives but gets nowhere (the bending chose a side that
+    /// does not lead on) asks the route planner.
+    best_progress: f64,
+    since_progress: u32,
+    /// The obstacles the paths are planned around: [`predict`]ed.
+    planned: Vec<Obstacle>,
     sqp: Sqp,
     problem: Problem,
     solution: Solution,
@@ -52,6 +70,35 @@ pub struct Controller {
     /// so far, direction), `None` when not looking.
     looking: Option<(f64, f64)>,
 }
+
+/// A route from the route planner, followed as the path.
+#[derive(Debug, Clone, Copy)]
+struct Routed {
+    /// It ends at the free point nearest to an occupied goal.
+    substitute: bool,
+    /// Steps since it was searched.
+    age: u32,
+}
+
+/// How a halt's message starts, by its reason.
+pub fn halt_label(r: HaltReason) -> &'static str {
+    match r {
+        HaltReason::NoRoute => "no route",
+        HaltReason::GoalOccupied => "goal occupied",
+        HaltReason::Cornered => "cornered",
+    }
+}
+
+/// Progress along the path (m) that counts as getting on ...
+const PROGRESS_M: f64 = 0.05;
+/// ... and how long without it (s) before the route planner is asked.
+const STUCK_S: f64 = 3.0;
+
+/// The first metres of a route that may lie inside the inflated zone (the robot is leaving it).
+const ROUTE_ESCAPE_M: f64 = 0.3;
+
+/// A substitute for an occupied goal replaces the one reached only when this much (m) nearer.
+const SUBSTITUTE_GAIN_M: f64 = 0.1;
 
 /// Yaw rate of a turn on the spot to look (rad/s).
 pub const LOOK_RATE_RADPS: f64 = 0.4;
@@ -73,6 +120,13 @@ impl Controller {
         problem.escape = cfg.constraints.escape_inside_d_safe;
         Self {
             planner: Planner::new(cfg.planner_settings()),
+            router: Router::new(cfg.route),
+            routed: None,
+            waypoints: Vec::new(),
+            waypoint_s: Vec::new(),
+            best_progress: 0.0,
+            since_progress: 0,
+            planned: Vec::new(),
             sqp: Sqp::new(cfg.sqp_settings()),
             solution: Solution::with_horizon(n),
             alternative: Solution::with_horizon(n),
@@ -115,6 +169,83 @@ impl Controller {
         self.progress = 0.0;
         self.warm_valid = false;
         self.planner.reset();
+        self.routed = None;
+    }
+
+    /// Whether the path followed is a route from the route planner (not the configured one).
+    pub fn routed(&self) -> bool {
+        self.routed.is_some()
+    }
+
+    /// Follow `points` (the route, ending at the next waypoint or its substitute), then the
+    /// waypoints after the next, from the start of that path.
+    fn set_path(&mut self, points: &[[f64; 2]], substitute: bool) {
+        let mut pts = points.to_vec();
+        if substitute {
+            // The way ends there: the waypoints after an occupied one are not driven to.
+            self.waypoints.truncate(1);
+        } else {
+            pts.extend_from_slice(self.waypoints.get(1..).unwrap_or(&[]));
+        }
+        let Ok(path) = Polyline::new(&pts) else {
+            return;
+        };
+        // The waypoints' arc lengths: the route's end, then their vertices in order.
+        self.waypoint_s.clear();
+        let mut from = points.len().saturating_sub(1).min(path.points().len() - 1);
+        self.waypoint_s.push(path.vertex_s(from));
+        for w in self.waypoints.iter().skip(1) {
+            let i = (from..path.points().len()).find(|&i| path.points()[i] == *w).unwrap_or(path.points().len() - 1);
+            self.waypoint_s.push(path.vertex_s(i));
+            from = i;
+        }
+        self.path = Some(path);
+        self.progress = 0.0;
+        self.best_progress = 0.0;
+        self.since_progress = 0;
+        self.warm_valid = false;
+        self.planner.reset();
+    }
+
+    /// The route planner's way to the next waypoint from `pose`: taken when there is none
+    /// now (`must`), or when it is `switch_gain` shorter than what is left of the route
+    /// followed, or an occupied goal's substitute enough nearer to the goal. `Ok(true)` when
+    /// the path changed.
+    fn reroute(
+        &mut self,
+        pose: State,
+        obstacles: &[Obstacle],
+        need: f64,
+        bounds: &crate::problem::Bounds,
+        must: bool,
+    ) -> Result<bool, RouteError> {
+        let Some(&target) = self.waypoints.first() else {
+            return Ok(false);
+        };
+        let clearance = self.cfg.constraints.d_safe_m + self.cfg.model.robot_radius_m;
+        let route: Route = self.router.route(pose.position(), target, obstacles, need, clearance, bounds)?;
+        if let (false, Some(path)) = (must, self.path.as_ref()) {
+            let end = route.points.last().copied().unwrap_or(target);
+            let s_next = self.waypoint_s.first().copied().unwrap_or(path.length());
+            let old_end = path.at(s_next, [1.0, 0.0]).0;
+            let substitute_now = self.routed.is_some_and(|r| r.substitute);
+            let better = match (substitute_now, route.substitute) {
+                // The goal is free again: go.
+                (true, false) => true,
+                (true, true) => distance(end, target) < distance(old_end, target) - SUBSTITUTE_GAIN_M,
+                (false, true) => false,
+                (false, false) => route.length_m < (1.0 - self.cfg.route.switch_gain) * (s_next - self.progress),
+            };
+            if !better {
+                if let Some(r) = self.routed.as_mut() {
+                    r.age = 0;
+                }
+                return Ok(false);
+            }
+        }
+        self.set_path(&route.points, route.substitute);
+        self.routed = Some(Routed { substitute: route.substitute, age: 0 });
+        Ok(true)
     }
 
     /// [`step`](Self::step), and when it halts while something only the radar has ranged
@@ -160,6 +291,7 @@ impl Controller {
             solve_time: cmd.solve_time,
             min_clearance: f64::NAN,
             message: format!("looking: {}", cmd.message),
+            halt_reason: None,
         }
     }
 
@@ -173,8 +305,38 @@ impl Controller {
         stop(SolverStatus::NoInput, Duration::ZERO, why.into())
     }
 
+    /// The replanner along the path followed, from the robot's progress (updated).
+    fn plan_now(
+        &mut self,
+        pose: State,
+        obstacles: &[Obstacle],
+        clearance: f64,
+        bounds: &crate::problem::Bounds,
+    ) -> Plan {
+        let Some(path) = self.path.as_ref() else {
+            return Plan::Blocked { s: 0.0, goal_occupied: false };
+        };
+        self.progress = path.project(pose.position(), self.progress - 0.5, self.progress + 0.5);
+        // Waypoints passed (the last, the goal, stays).
+        while self.waypoints.len() > 1 && self.waypoint_s.first().is_some_and(|&s| self.progress >= s - 0.05) {
+            self.waypoints.remove(0);
+            self.waypoint_s.remove(0);
+        }
+        self.planner.plan(path, self.progress, pose.position(), obstacles, clearance, bounds)
+    }
+
     /// One control step from `pose` with `obstacles` (positions now, constant velocity).
+    /// The paths are planned around where moving obstacles will be ([`predict`]); the NMPC
+    /// keeps d_safe from the obstacles as they move.
     pub fn step(&mut self, pose: State, obstacles: &[Obstacle]) -> Command {
+        let mut planned = std::mem::take(&mut self.planned);
+        predict(obstacles, pose.position(), self.cfg.constraints.v_max_mps, &mut planned);
+        let cmd = self.step_planned(pose, obstacles, &planned);
+        self.planned = planned;
+        cmd
+    }
+
+    fn step_planned(&mut self, pose: State, obstacles: &[Obstacle], planned: &[Obstacle]) -> Command {
         let start = Instant::now();
         if !pose.is_finite() {
             return self.no_input(None, "the pose is not finite");
@@ -193,31 +355,120 @@ impl Controller {
             let mut pts = vec![pose.position()];
             pts.extend_from_slice(&self.cfg.reference.waypoints);
             pts.push(goal.position());
-            match Polyline::new(&pts) {
-                Ok(p) => self.path = Some(p),
-                Err(e) => return self.no_input(Some(pose), format!("path: {e}")),
+            self.waypoints = pts[1..].to_vec();
+            let Ok(path) = Polyline::new(&pts) else {
+                return self.no_input(Some(pose), "path: not finite");
+            };
+            self.waypoint_s.clear();
+            let mut from = 0;
+            for w in &self.waypoints {
+                let i =
+                    (from..path.points().len()).find(|&i| path.points()[i] == *w).unwrap_or(path.points().len() - 1);
+                self.waypoint_s.push(path.vertex_s(i));
+                from = i;
             }
+            self.path = Some(path);
             self.progress = 0.0;
+            self.best_progress = 0.0;
+            self.since_progress = 0;
+            self.routed = None;
         }
-        let Some(path) = self.path.as_ref() else {
-            return self.no_input(Some(pose), "no path");
-        };
-        self.progress = path.project(pose.position(), self.progress - 0.5, self.progress + 0.5);
-
         let clearance = self.cfg.constraints.d_safe_m + self.cfg.model.robot_radius_m;
+        let need = clearance + self.cfg.planner.margin_m;
         let bounds = self.cfg.bounds().including(pose.x, pose.y);
-        let plan = self.planner.plan(path, self.progress, pose.position(), obstacles, clearance, &bounds);
+        let period = (self.cfg.route.replan_period_s / self.cfg.model.dt_s).round().max(1.0) as u32;
+
+        // Stopped at an occupied goal's substitute: searched again now and then, for the goal
+        // or a nearer substitute.
+        let at_substitute = self.routed.is_some_and(|r| r.substitute)
+            && self
+                .path
+                .as_ref()
+                .is_some_and(|p| distance(pose.position(), p.end()) <= self.cfg.reference.goal_tolerance_m);
+        if at_substitute {
+            let due = self.routed.as_mut().is_some_and(|r| {
+                r.age += 1;
+                r.age >= period
+            });
+            if !(due && matches!(self.reroute(pose, planned, need, &bounds, false), Ok(true))) {
+                self.warm_valid = false;
+                let d = distance(pose.position(), goal.position());
+                return halt(
+                    HaltReason::GoalOccupied,
+                    start.elapsed(),
+                    format!(
+                        "{}: the goal is within d_safe of an obstacle; stopped at the nearest point reachable, {d:.2} m from it",
+                        halt_label(HaltReason::GoalOccupied)
+                    ),
+                );
+            }
+        }
+
+        let mut plan = self.plan_now(pose, planned, clearance, &bounds);
+        if self.progress > self.best_progress + PROGRESS_M {
+            self.best_progress = self.progress;
+            self.since_progress = 0;
+        } else {
+            self.since_progress += 1;
+        }
+        let stuck = self.since_progress as f64 * self.cfg.model.dt_s >= STUCK_S;
+        if stuck {
+            self.since_progress = 0;
+        }
+        let mut rerouted = false;
+        if matches!(plan, Plan::Blocked { .. }) || stuck {
+            if let Ok(true) = self.reroute(pose, planned, need, &bounds, true) {
+                plan = self.plan_now(pose, planned, clearance, &bounds);
+                rerouted = true;
+            }
+        } else if self.routed.is_some_and(|r| r.age + 1 >= period) {
+            if let Ok(true) = self.reroute(pose, planned, need, &bounds, false) {
+                plan = self.plan_now(pose, planned, clearance, &bounds);
+                rerouted = true;
+            }
+        } else if let Some(r) = self.routed.as_mut() {
+            r.age += 1;
+        }
+        // Along a route that still keeps d_safe, the route itself is the reference when the
+        // bending finds no passable side on it.
+        if let (Plan::Blocked { goal_occupied: false, .. }, true) = (plan, self.routed.is_some())
+            && let Some(path) = self.path.as_ref()
+            && Router::clear(path.points(), planned, need - 0.005, self.progress + ROUTE_ESCAPE_M)
+        {
+            self.planner.follow(path, self.progress, pose.position());
+            plan = Plan::Ready { groups: 0, changed: rerouted, cost: 0.0 };
+        }
+        // No way on, but something moving comes at the robot where it stands: the NMPC holds
+        // the robot's place as well as it can, moving out of the way (or backing away)
+        // instead of waiting to be walked into.
+        if matches!(plan, Plan::Blocked { .. })
+            && standing_violation(pose, obstacles, clearance, self.cfg.model.dt_s, self.cfg.model.horizon) > 0.0
+            && obstacles.iter().any(|o| o.velocity[0].hypot(o.velocity[1]) >= MOVING_MPS)
+        {
+            let here = Polyline::new(&[pose.position()]).unwrap_or_default();
+            self.planner.follow(&here, 0.0, pose.position());
+            plan = Plan::Ready { groups: 0, changed: true, cost: 0.0 };
+        }
         let changed = match plan {
             Plan::Blocked { s, goal_occupied } => {
                 self.warm_valid = false;
-                let why = if goal_occupied {
-                    "the goal is within d_safe of an obstacle".to_string()
+                let (reason, why) = if goal_occupied {
+                    (
+                        HaltReason::GoalOccupied,
+                        "the goal is within d_safe of an obstacle, and no free point nearer to it is reachable"
+                            .to_string(),
+                    )
                 } else {
-                    format!("no passable side around the obstacles at {s:.2} m along the path")
+                    (
+                        HaltReason::NoRoute,
+                        format!(
+                            "no passable side around the obstacles at {s:.2} m along the path, and no way round them in the workspace"
+                        ),
+                    )
                 };
-                return stop(SolverStatus::Halted, start.elapsed(), why);
+                return halt(reason, start.elapsed(), format!("{}: {why}", halt_label(reason)));
             }
-            Plan::Ready { changed, .. } => changed,
+            Plan::Ready { changed, .. } => changed || rerouted,
         };
 
         // The follower keeps out of the potential's band (where the NMPC meets resistance),
@@ -316,18 +567,111 @@ impl Controller {
                     solve_time: elapsed,
                     min_clearance: s.min_clearance,
                     message: String::new(),
+                    halt_reason: None,
+                }
+            }
+            SqpStatus::Infeasible if evades(p, pose, obstacles, s) => {
+                // Cornered by something that moves: standing still would let it come
+                // further inside d_safe than this plan, the least violation the SQP found.
+                let still = standing_violation(pose, obstacles, p.d_safe + p.robot_radius, p.dt, p.horizon());
+                self.warm.clear();
+                self.warm.extend_from_slice(&s.u);
+                self.warm_valid = true;
+                self.predicted.clear();
+                self.predicted.extend_from_slice(&s.x);
+                Command {
+                    status: SolverStatus::Acceptable,
+                    control: s.u[0],
+                    cost: s.objective,
+                    literal_cost: s.literal_objective,
+                    iterations: s.iterations,
+                    solve_time: elapsed,
+                    min_clearance: s.min_clearance,
+                    message: format!(
+                        "evading: standing still, a moving obstacle would come {still:.2} m inside d_safe; this plan {:.2} m",
+                        s.max_violation
+                    ),
+                    halt_reason: None,
                 }
             }
             SqpStatus::Infeasible | SqpStatus::Failed => {
                 self.warm_valid = false;
-                let status =
-                    if s.status == SqpStatus::Infeasible { SolverStatus::Halted } else { SolverStatus::Failed };
-                let mut c = stop(status, elapsed, s.message.clone());
+                let mut c = if s.status == SqpStatus::Infeasible {
+                    // A route exists, but no motion within the limits keeps d_safe now.
+                    halt(HaltReason::Cornered, elapsed, format!("{}: {}", halt_label(HaltReason::Cornered), s.message))
+                } else {
+                    stop(SolverStatus::Failed, elapsed, s.message.clone())
+                };
                 c.iterations = s.iterations;
                 c
             }
         }
     }
+}
+
+/// How far ahead (s) paths are planned around moving obstacles.
+pub const PREDICT_S: f64 = 5.0;
+/// Slower than this (m/s), an obstacle is planned around where it is.
+const MOVING_MPS: f64 = 0.05;
+
+/// The obstacles to plan around: each where it is now and, when it moves, where it will be
+/// over the next [`PREDICT_S`] (constant velocity, discs a radius apart) at the instants
+/// the robot could be there too (within `v_max · t` of the robot, plus 0.6 m): a person
+/// walking at the robot occupies the place where they would meet, so the path bends round
+/// it early instead of when they are a metre away; one crossing ahead closes the way while
+/// they cross. Parts the robot cannot reach in time are left out, so a person walking
+/// away does not close the way behind them.
+pub fn predict(obstacles: &[Obstacle], robot: [f64; 2], v_max: f64, out: &mut Vec<Obstacle>) {
+    out.clear();
+    for o in obstacles {
+        out.push(Obstacle { velocity: [0.0, 0.0], ..*o });
+        let speed = o.velocity[0].hypot(o.velocity[1]);
+        if !(speed >= MOVING_MPS && speed.is_finite()) {
+            continue;
+        }
+        let dt = o.radius.max(0.05) / speed;
+        let mut t = dt;
+        while t <= PREDICT_S + 1e-9 {
+            let c = o.at_time(t);
+            if distance(c, robot) - o.radius <= v_max * t + 0.6 {
+                out.push(Obstacle { center: c, velocity: [0.0, 0.0], radius: o.radius });
+            }
+            t += dt;
+        }
+    }
+}
+
+/// How much less violation (m) a plan must promise than standing still to be driven when
+/// d_safe cannot be kept.
+const EVADE_GAIN_M: f64 = 0.02;
+
+/// Whether the infeasible plan `s` of `p` is the better of two evils: obstacles that move
+/// come at least [`EVADE_GAIN_M`] further inside d_safe over the horizon if the robot stands
+/// still than along the plan (which the SQP made the least violation it could).
+fn evades(p: &Problem, pose: State, obstacles: &[Obstacle], s: &Solution) -> bool {
+    let moving = obstacles.iter().any(|o| o.velocity[0].hypot(o.velocity[1]) >= MOVING_MPS);
+    let usable = s.u.first().is_some_and(|u| u.is_finite()) && s.max_violation.is_finite();
+    moving
+        && usable
+        && standing_violation(pose, obstacles, p.d_safe + p.robot_radius, p.dt, p.horizon())
+            > s.max_violation + EVADE_GAIN_M
+}
+
+/// The deepest any obstacle comes inside `clearance` of a robot standing at `pose` over
+/// `n` steps of `dt` (m, 0 when none does).
+fn standing_violation(pose: State, obstacles: &[Obstacle], clearance: f64, dt: f64, n: usize) -> f64 {
+    let mut worst: f64 = 0.0;
+    for o in obstacles {
+        for k in 0..=n {
+            let d = distance(pose.position(), o.at_time(dt * k as f64)) - o.radius;
+            worst = worst.max(clearance - d);
+        }
+    }
+    worst
+}
+
+fn distance(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
 }
 
 fn stop(status: SolverStatus, solve_time: Duration, message: String) -> Command {
@@ -340,7 +684,13 @@ fn stop(status: SolverStatus, solve_time: Duration, message: String) -> Command 
         solve_time,
         min_clearance: f64::NAN,
         message,
+        halt_reason: None,
     }
+}
+
+/// A stop for `reason`: the robot waits, the message says why.
+fn halt(reason: HaltReason, solve_time: Duration, message: String) -> Command {
+    Command { halt_reason: Some(reason), ..stop(SolverStatus::Halted, solve_time, message) }
 }
 
 /// The plan hardly moves now, or over the horizon, although the reference does.
@@ -420,6 +770,75 @@ mod tests {
         }
     }
 
+    /// The goal inside a U of posts that opens away from the robot: bending the line finds
+    /// no passable side (the way in is from beyond the goal); the route planner goes round
+    /// the U and in, and the robot drives it to the goal keeping d_safe.
+    #[test]
+    fn a_route_round_a_u_to_the_goal_is_found_and_driven() {
+        let mut cfg = NmpcConfig::default();
+        cfg.reference.goal = [3.0, 0.0, 0.0];
+        cfg.constraints.x_max_m = 5.0;
+        cfg.constraints.y_min_m = -2.5;
+        cfg.constraints.y_max_m = 2.5;
+        let mut posts = Vec::new();
+        for k in 0..=7 {
+            posts.push(Obstacle::fixed(2.2, -1.05 + 0.3 * k as f64, 0.15));
+        }
+        for k in 1..=5 {
+            posts.push(Obstacle::fixed(2.2 + 0.3 * k as f64, -1.05, 0.15));
+            posts.push(Obstacle::fixed(2.2 + 0.3 * k as f64, 1.05, 0.15));
+        }
+        let mut c = Controller::new(cfg);
+        let mut pose = State::default();
+        let mut least = f64::INFINITY;
+        let mut reached = false;
+        for _ in 0..1500 {
+            let cmd = c.step(pose, &posts);
+            if cmd.status == SolverStatus::GoalReached {
+                reached = true;
+                break;
+            }
+            assert!(matches!(cmd.status, SolverStatus::Solved | SolverStatus::Acceptable), "at {pose:?}: {cmd:?}");
+            pose = crate::model::step(pose, cmd.control, 0.1);
+            for o in &posts {
+                least = least.min((pose.x - o.center[0]).hypot(pose.y - o.center[1]) - o.radius);
+            }
+        }
+        assert!(reached, "goal not reached: at {pose:?}");
+        assert!(c.routed(), "the configured line was followed; clearance {least:.3}, at {pose:?}");
+        assert!(least >= 0.5 - 1e-3, "clearance {least:.3} m");
+    }
+
+    /// A person walking at the robot along its line, 0.25 m to the side, at 0.3 m/s: the
+    /// path bends round where they will meet, early, and d_safe holds throughout.
+    #[test]
+    fn a_head_on_walker_is_passed_at_d_safe() {
+        let cfg = NmpcConfig::default();
+        let mut c = Controller::new(cfg);
+        let mut pose = State::default();
+        let mut person = Obstacle { center: [5.5, -0.25], velocity: [-0.3, 0.0], radius: 0.2 };
+        let mut least = f64::INFINITY;
+        let mut aside = None;
+        for _ in 0..400 {
+            let cmd = c.step(pose, &[person]);
+            if cmd.status == SolverStatus::GoalReached {
+                break;
+            }
+            pose = crate::model::step(pose, cmd.control, 0.1);
+            person.center[0] += person.velocity[0] * 0.1;
+            let d = (pose.x - person.center[0]).hypot(pose.y - person.center[1]) - person.radius;
+            least = least.min(d);
+            if d <= 1.5 && aside.is_none() {
+                aside = Some(pose.y);
+            }
+        }
+        assert!(least >= 0.5 - 0.02, "clearance to the person {least:.3} m");
+        // Early: already aside when they are 1.5 m away (planned round where they stand:
+        // 0.11 m aside then).
+        let aside = aside.expect("met");
+        assert!(aside >= 0.2, "{aside:.3} m aside at 1.5 m");
+    }
+
     #[test]
     fn a_blocked_corridor_is_a_halt() {
         let mut cfg = NmpcConfig::default();
@@ -430,6 +849,7 @@ mod tests {
         let cmd = c.step(State::default(), &wall);
         assert_eq!((cmd.status, cmd.control), (SolverStatus::Halted, Control::ZERO));
         assert!(cmd.message.contains("no passable side"), "{}", cmd.message);
+        assert_eq!(cmd.halt_reason, Some(HaltReason::NoRoute));
         let cmd = c.step(State::default(), &wall[1..]);
         assert!(matches!(cmd.status, SolverStatus::Solved | SolverStatus::Acceptable), "{cmd:?}");
     }

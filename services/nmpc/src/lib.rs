@@ -160,6 +160,7 @@ pub mod planner;
 pub mod problem;
 pub mod qp;
 pub mod reference;
+pub mod route;
 pub mod service;
 pub mod sim;
 pub mod sqp;

@@ -355,6 +355,24 @@ impl Planner {
         Plan::Ready { groups: nb, changed, cost }
     }
 
+    /// The path itself from arc length `s0` as the reference, not bent: for a route the
+    /// route planner laid out around the obstacles already, where the bending's model (one
+    /// side per group, slope and bend limits along the path's normal) finds no passable
+    /// side although the route keeps `d_safe` (it winds closer between groups than a single
+    /// offset profile can).
+    pub fn follow(&mut self, path: &Polyline, s0: f64, robot: [f64; 2]) {
+        self.memory.clear();
+        self.detour.clear();
+        self.detour.push(robot);
+        let s0 = s0.clamp(0.0, path.length());
+        self.detour.push(path.at(s0, [1.0, 0.0]).0);
+        for i in 0..path.points().len() {
+            if path.vertex_s(i) > s0 + 1e-9 {
+                self.detour.push(path.points()[i]);
+            }
+        }
+    }
+
     fn assign(&mut self, mask: u64) {
         for (b, &g) in self.blocking.iter().enumerate() {
             self.groups[g].side = if mask >> b & 1 == 0 { Side::Left } else { Side::Right };

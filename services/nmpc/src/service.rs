@@ -138,6 +138,10 @@ pub fn fill_command(
     msg.cost = if cmd.cost.is_finite() { cmd.cost } else { 0.0 };
     msg.solve_time_us = cmd.solve_time.as_micros().min(u32::MAX as u128) as u32;
     msg.iterations = cmd.iterations;
+    msg.halt_reason = match cmd.halt_reason {
+        Some(r) if cmd.status == SolverStatus::Halted => r.code(),
+        _ => 0,
+    };
     let n = predicted.len().min(MAX_PREDICTED);
     for (slot, s) in msg.predicted.iter_mut().zip(&predicted[..n]) {
         *slot = Pose2D { x: s.x, y: s.y, yaw: s.theta };

@@ -134,6 +134,7 @@ impl ToJson for ControlCommand {
             "solve_time_us": self.solve_time_us,
             "iterations": self.iterations,
             "status": code_name(self.status, SolverStatus::from_u32),
+            "halt_reason": if self.halt_reason == 0 { Value::Null } else { code_name(self.halt_reason, HaltReason::from_u32) },
             "predicted": self.predicted().iter().map(ToJson::to_json).collect::<Vec<_>>(),
         })
     }
@@ -297,7 +298,7 @@ macro_rules! code_names {
     )+};
 }
 
-code_names!(Producer, SensorKind, SolverStatus, SafetyMode, StopReason, GateReason, HealthState, ShapeKind);
+code_names!(Producer, SensorKind, SolverStatus, HaltReason, SafetyMode, StopReason, GateReason, HealthState, ShapeKind);
 
 impl<'a> Obj<'a> {
     fn path(&self, key: &str) -> String {
@@ -552,6 +553,11 @@ impl FromJson for ControlCommand {
             solve_time_us: o.u32("solve_time_us")?,
             iterations: o.u32("iterations")?,
             status: o.code::<SolverStatus>("status")?,
+            // Absent in recordings from before ControlCommand.v2.
+            halt_reason: match o.map.get("halt_reason") {
+                None | Some(Value::Null) => 0,
+                Some(_) => o.code::<HaltReason>("halt_reason")?,
+            },
             predicted_len: predicted.len() as u32,
             ..ControlCommand::default()
         };

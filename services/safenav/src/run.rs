@@ -5,8 +5,8 @@
 use crate::evaluate::{self, ErrorStats, Percentiles};
 use crate::record::{LidarMin, Record};
 use ipc_types::{
-    AppliedMotion, ControlCommand, GroundTruth, Health, LidarScan, Producer, SafetyMode, SafetyState, StateEstimate,
-    stale,
+    AppliedMotion, ControlCommand, GroundTruth, Health, LidarScan, Producer, SafetyMode, SafetyState, SolverStatus,
+    StateEstimate, stale,
 };
 use safenav_runtime::exit;
 use safenav_runtime::ipc::{Domain, Ipc, Subscriber};
@@ -759,6 +759,34 @@ pub fn halts(safety: &[SafetyState]) -> usize {
         .count()
 }
 
+/// The controller's halts, episode by episode (consecutive Halted commands): when each
+/// began and ended (`null`: still halted at the end of the run), and its reason.
+pub fn halt_episodes(rec: &Record) -> Vec<serde_json::Value> {
+    let mut out = Vec::new();
+    let mut open: Option<(f64, u32)> = None;
+    for c in &rec.commands {
+        let halted = c.status == SolverStatus::Halted.code();
+        match (open, halted) {
+            (None, true) => open = Some((rec.secs(c.header.stamp_ns), c.halt_reason)),
+            (Some((t0, reason)), false) => {
+                let t1 = rec.secs(c.header.stamp_ns);
+                out.push(episode(t0, Some(t1), reason));
+                open = None;
+            }
+            _ => {}
+        }
+    }
+    if let Some((t0, reason)) = open {
+        out.push(episode(t0, None, reason));
+    }
+    out
+}
+
+fn episode(t0: f64, t1: Option<f64>, reason: u32) -> serde_json::Value {
+    let reason = ipc_types::HaltReason::from_u32(reason).map_or("unknown", |r| safenav_nmpc::controller::halt_label(r));
+    json!({"start_s": t0, "end_s": t1, "duration_s": t1.map(|t| t - t0), "reason": reason})
+}
+
 pub(crate) fn build_report(
     sc: &Scenario,
     rec: &Record,
@@ -885,6 +913,7 @@ pub(crate) fn build_report(
         "path_error_m": path.map(|e| json!({"mean": e.mean, "max": e.max, "rmse": e.rmse, "sd": e.sd})),
         "path_error_floor_m": floor.map(|e| json!({"mean": e.mean, "rmse": e.rmse})),
         "halts": halts,
+        "halt_episodes": halt_episodes(rec),
         "estimation": {
             "position_error_m": stats(&pos),
             "imu_only_position_error_m": stats(&imu_only),
@@ -1015,6 +1044,30 @@ fn report_markdown(r: &serde_json::Value) -> String {
         f(&r["min_clearance_m"]),
         r["halts"]
     );
+    if let Some(eps) = r["halt_episodes"].as_array().filter(|e| !e.is_empty()) {
+        s += "halts (controller): ";
+        let list: Vec<String> = eps
+            .iter()
+            .take(12)
+            .map(|e| match e["end_s"].as_f64() {
+                Some(t1) => format!(
+                    "{} {:.1}–{t1:.1} s",
+                    e["reason"].as_str().unwrap_or("?"),
+                    e["start_s"].as_f64().unwrap_or(0.0)
+                ),
+                None => format!(
+                    "{} from {:.1} s to the end",
+                    e["reason"].as_str().unwrap_or("?"),
+                    e["start_s"].as_f64().unwrap_or(0.0)
+                ),
+            })
+            .collect();
+        s += &list.join(" · ");
+        if eps.len() > 12 {
+            s += &format!(" · … {} more", eps.len() - 12);
+        }
+        s += "\n\n";
+    }
     let cov = &r["coverage"];
     if let Some(u) = cov["uncovered_deg"].as_array() {
         let list: Vec<String> = u.iter().map(|i| format!("{}–{}°", i[0], i[1])).collect();
