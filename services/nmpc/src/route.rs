@@ -123,7 +123,7 @@ impl Router {
             None => {
                 // The nearest reachable free cell to the target, if nearer than the robot.
                 let d0 = dist(from, target);
-                let best = bfs_reach(start, |&c| self.moves(c).into_iter().map(|m| m.0))
+                let best = bfs_reach(start, |&c| self.moves(c).map(|m| m.0))
                     .filter(|&c| self.free(c))
                     .map(|c| (dist(self.centre(c), target), c))
                     .min_by(|a, b| a.0.total_cmp(&b.0));
@@ -229,24 +229,22 @@ impl Router {
     }
 
     /// The moves from `c` with their costs (10 straight, 14 diagonal): into free cells, or,
-    /// from a cell that is not free, into cells no nearer an obstacle.
-    fn moves(&self, c: Cell) -> Vec<(Cell, u32)> {
+    /// from a cell that is not free, into cells no nearer an obstacle. (An iterator, not a
+    /// collection: the search expands thousands of cells per call.)
+    fn moves(&self, c: Cell) -> impl Iterator<Item = (Cell, u32)> + '_ {
+        const STEPS: [(i64, i64); 8] = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)];
         let here = self.at(c);
         let inside = here < self.need;
-        let mut out = Vec::with_capacity(8);
-        for (di, dj) in [(-1i64, -1i64), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)] {
+        STEPS.iter().filter_map(move |&(di, dj)| {
             let (a, b) = (c.0 as i64 + di, c.1 as i64 + dj);
             if a < 0 || b < 0 || a >= self.nx as i64 || b >= self.ny as i64 {
-                continue;
+                return None;
             }
             let n = (a as u32, b as u32);
             let d = self.at(n);
             let goal = self.goal.is_some_and(|(g, need)| g == n && d >= need);
-            if d >= self.need || (inside && d >= here) || goal {
-                out.push((n, if di != 0 && dj != 0 { 14 } else { 10 }));
-            }
-        }
-        out
+            (d >= self.need || (inside && d >= here) || goal).then_some((n, if di != 0 && dj != 0 { 14 } else { 10 }))
+        })
     }
 
     fn surface(&self, p: [f64; 2], obstacles: &[Obstacle]) -> f64 {
