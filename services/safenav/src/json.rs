@@ -810,6 +810,20 @@ mod tests {
             *p = Pose2D { x: k as f64 * 0.015, y: awkward(k) * 1e-3, yaw: awkward(k + 1) };
         }
         round_trip(&cmd);
+        // A halted command carries its reason (ControlCommand.v2).
+        let halted = ControlCommand {
+            status: SolverStatus::Halted.code(),
+            halt_reason: HaltReason::GoalOccupied.code(),
+            v_mps: 0.0,
+            omega_radps: 0.0,
+            ..cmd
+        };
+        assert_eq!(halted.to_json()["halt_reason"], "GoalOccupied");
+        round_trip(&halted);
+        // A recording from before v2 has no such key: read as no reason.
+        let mut old = cmd.to_json();
+        old.as_object_mut().unwrap().remove("halt_reason");
+        assert_eq!(ControlCommand::from_json(&old).unwrap().halt_reason, 0);
 
         let mut safety = SafetyState {
             header: header(Producer::Watchdog, 12),
