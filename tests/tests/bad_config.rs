@@ -106,6 +106,22 @@ fn a_fast_run_refuses_a_broken_scenario() {
     }
 }
 
+/// `--timeout inf` (or NaN, 0, negative) would run and record for ever: refused as usage
+/// (exit 2) with the reason, before any run folder exists.
+#[test]
+fn a_run_refuses_a_timeout_that_never_ends() {
+    let d = TestDomain::new();
+    let out = d.dir().join("run");
+    for t in ["inf", "NaN", "0", "-5", "1e300"] {
+        let arg = format!("--timeout={t}");
+        let args = ["run", "--fast", "--scenario", "straight", &arg, "--out", out.to_str().unwrap()];
+        let (status, _, stderr) = d.run(&bin("safenav"), &args, Duration::from_secs(30));
+        assert_eq!(status.code(), Some(2), "--timeout {t}: {stderr}");
+        assert!(stderr.contains("--timeout") && stderr.contains("86400"), "--timeout {t}: {stderr}");
+        assert!(!out.exists(), "a run folder was written for --timeout {t}");
+    }
+}
+
 /// The check above can fail: the same service with its shipped config starts, and its
 /// iceoryx2 files appear under the domain's prefix.
 #[test]

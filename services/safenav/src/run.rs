@@ -66,8 +66,8 @@ pub struct RunArgs {
     /// Print report.json to stdout at the end.
     #[arg(long)]
     pub json: bool,
-    /// Stop after this many seconds (default: the scenario's duration).
-    #[arg(long)]
+    /// Stop after this many seconds (default: the scenario's duration); 0 < S ≤ 86400.
+    #[arg(long, value_parser = run_seconds)]
     pub timeout: Option<f64>,
     /// One process on simulated time, as fast as it computes: the same simulator models,
     /// LiDAR assembler, EKF, NMPC, watchdog logic and gate, without ptys and iceoryx2.
@@ -761,6 +761,15 @@ pub fn halts(safety: &[SafetyState]) -> usize {
 
 /// The controller's halts, episode by episode (consecutive Halted commands): when each
 /// began and ended (`null`: still halted at the end of the run), and its reason.
+/// `--timeout`: a number of seconds in (0, 86400]; `inf` or NaN would run (and record) for ever.
+fn run_seconds(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v > 0.0 && v <= 86_400.0 => Ok(v),
+        Ok(v) => Err(format!("must be more than 0 and at most 86400 seconds, got {v}")),
+        Err(e) => Err(format!("not a number of seconds: {e}")),
+    }
+}
+
 pub fn halt_episodes(rec: &Record) -> Vec<serde_json::Value> {
     let mut out = Vec::new();
     let mut open: Option<(f64, u32)> = None;
