@@ -177,9 +177,9 @@ impl Controller {
         self.routed.is_some()
     }
 
-    /// Follow `points` (the route, ending at the next waypoint or its substitute), then the
-    /// waypoints after the next, from the start of that path.
-    fn set_path(&mut self, points: &[[f64; 2]], substitute: bool) {
+    /// Follow `points` (the robot's position, then the way to the next waypoint or its
+    /// substitute), then the waypoints after the next, from the start of that path.
+    fn set_path(&mut self, points: &[[f64; 2]], substitute: bool) -> Result<(), String> {
         let mut pts = points.to_vec();
         if substitute {
             // The way ends there: the waypoints after an occupied one are not driven to.
@@ -187,17 +187,17 @@ impl Controller {
         } else {
             pts.extend_from_slice(self.waypoints.get(1..).unwrap_or(&[]));
         }
-        let Ok(path) = Polyline::new(&pts) else {
-            return;
-        };
-        // The waypoints' arc lengths: the route's end, then their vertices in order.
+        let path = Polyline::new(&pts)?;
+        // The waypoints' arc lengths: each at the first vertex equal to it from the previous
+        // one's on, the next one (or its substitute) where `points` ends.
         self.waypoint_s.clear();
-        let mut from = points.len().saturating_sub(1).min(path.points().len() - 1);
+        let last = path.points().len() - 1;
+        let vertex_of = |w: [f64; 2], from: usize| (from..=last).find(|&i| path.points()[i] == w).unwrap_or(last);
+        let mut from = vertex_of(*points.last().unwrap_or(&pts[0]), 0);
         self.waypoint_s.push(path.vertex_s(from));
         for w in self.waypoints.iter().skip(1) {
-            let i = (from..path.points().len()).find(|&i| path.points()[i] == *w).unwrap_or(path.points().len() - 1);
-            self.waypoint_s.push(path.vertex_s(i));
-            from = i;
+            from = vertex_of(*w, from);
+            self.waypoint_s.push(path.vertex_s(from));
         }
         self.path = Some(path);
         self.progress = 0.0;
@@ -205,6 +205,12 @@ impl Controller {
         self.since_progress = 0;
         self.warm_valid = false;
         self.planner.reset();
+        Ok(())
+    }
+
+    /// d_safe + the robot's radius: what every distance to an obstacle's surface is held to.
+    fn clearance(&self) -> f64 {
+        self.cfg.constraints.d_safe_m + self.cfg.model.robot_radius_m
     }
 
     /// The route planner's way to the next waypoint from `pose`: taken when there is none
@@ -222,7 +228,7 @@ impl Controller {
         let Some(&target) = self.waypoints.first() else {
             return Ok(false);
         };
-        let clearance = self.cfg.constraints.d_safe_m + self.cfg.model.robot_radius_m;
+        let clearance = self.clearance();
         let route: Route = self.router.route(pose.position(), target, obstacles, need, clearance, bounds)?;
         if let (false, Some(path)) = (must, self.path.as_ref()) {
             let end = route.points.last().copied().unwrap_or(target);
@@ -243,7 +249,10 @@ impl Controller {
                 return Ok(false);
             }
         }
-        self.set_path(&route.points, route.substitute);
+        // Route points are finite: a path from them always exists.
+        if self.set_path(&route.points, route.substitute).is_err() {
+            return Ok(false);
+        }
         self.routed = Some(Routed { substitute: route.substitute, age: 0 });
         Ok(true)
     }
@@ -352,28 +361,16 @@ impl Controller {
             return stop(SolverStatus::GoalReached, start.elapsed(), String::new());
         }
         if self.path.is_none() {
-            let mut pts = vec![pose.position()];
-            pts.extend_from_slice(&self.cfg.reference.waypoints);
-            pts.push(goal.position());
-            self.waypoints = pts[1..].to_vec();
-            let Ok(path) = Polyline::new(&pts) else {
-                return self.no_input(Some(pose), "path: not finite");
-            };
-            self.waypoint_s.clear();
-            let mut from = 0;
-            for w in &self.waypoints {
-                let i =
-                    (from..path.points().len()).find(|&i| path.points()[i] == *w).unwrap_or(path.points().len() - 1);
-                self.waypoint_s.push(path.vertex_s(i));
-                from = i;
+            self.waypoints.clear();
+            self.waypoints.extend_from_slice(&self.cfg.reference.waypoints);
+            self.waypoints.push(goal.position());
+            let first = [pose.position(), self.waypoints[0]];
+            if let Err(e) = self.set_path(&first, false) {
+                return self.no_input(Some(pose), format!("path: {e}"));
             }
-            self.path = Some(path);
-            self.progress = 0.0;
-            self.best_progress = 0.0;
-            self.since_progress = 0;
             self.routed = None;
         }
-        let clearance = self.cfg.constraints.d_safe_m + self.cfg.model.robot_radius_m;
+        let clearance = self.clearance();
         let need = clearance + self.cfg.planner.margin_m;
         let bounds = self.cfg.bounds().including(pose.x, pose.y);
         let period = (self.cfg.route.replan_period_s / self.cfg.model.dt_s).round().max(1.0) as u32;
@@ -570,10 +567,9 @@ impl Controller {
                     halt_reason: None,
                 }
             }
-            SqpStatus::Infeasible if evades(p, pose, obstacles, s) => {
+            SqpStatus::Infeasible if let Some(still) = evasion(p, pose, obstacles, s) => {
                 // Cornered by something that moves: standing still would let it come
                 // further inside d_safe than this plan, the least violation the SQP found.
-                let still = standing_violation(pose, obstacles, p.d_safe + p.robot_radius, p.dt, p.horizon());
                 self.warm.clear();
                 self.warm.extend_from_slice(&s.u);
                 self.warm_valid = true;
@@ -647,14 +643,16 @@ const EVADE_GAIN_M: f64 = 0.02;
 
 /// Whether the infeasible plan `s` of `p` is the better of two evils: obstacles that move
 /// come at least [`EVADE_GAIN_M`] further inside d_safe over the horizon if the robot stands
-/// still than along the plan (which the SQP made the least violation it could).
-fn evades(p: &Problem, pose: State, obstacles: &[Obstacle], s: &Solution) -> bool {
+/// still than along the plan (which the SQP made the least violation it could). `Some`: how
+/// far inside they would come with the robot standing.
+fn evasion(p: &Problem, pose: State, obstacles: &[Obstacle], s: &Solution) -> Option<f64> {
     let moving = obstacles.iter().any(|o| o.velocity[0].hypot(o.velocity[1]) >= MOVING_MPS);
     let usable = s.u.first().is_some_and(|u| u.is_finite()) && s.max_violation.is_finite();
-    moving
-        && usable
-        && standing_violation(pose, obstacles, p.d_safe + p.robot_radius, p.dt, p.horizon())
-            > s.max_violation + EVADE_GAIN_M
+    if !(moving && usable) {
+        return None;
+    }
+    let still = standing_violation(pose, obstacles, p.d_safe + p.robot_radius, p.dt, p.horizon());
+    (still > s.max_violation + EVADE_GAIN_M).then_some(still)
 }
 
 /// The deepest any obstacle comes inside `clearance` of a robot standing at `pose` over

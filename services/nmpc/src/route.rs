@@ -149,7 +149,7 @@ impl Router {
         let mut s = 0.0;
         for w in points.windows(2) {
             let len = dist(w[0], w[1]);
-            if s + len > skip && obstacles.iter().any(|o| segment_distance(w[0], w[1], o.center) - o.radius < need) {
+            if s + len > skip {
                 // Only the part past `skip` counts.
                 let f = ((skip - s) / len).clamp(0.0, 1.0);
                 let a = [w[0][0] + (w[1][0] - w[0][0]) * f, w[0][1] + (w[1][1] - w[0][1]) * f];
