@@ -150,6 +150,36 @@ fn hung_input_stops(pick: fn(&Stack) -> &Child, reason: StopReason, budget_ns: u
     assert!(o.until_moving(UP), "no resume once {what} is fresh again");
 }
 
+/// The watchdog stops the robot over and over while the NMPC's commands keep coming (the
+/// IMU hung and let go 15 times): whatever wakes the base, a stop verdict published before
+/// it decides is obeyed. Checked from outside on the recorded topics.
+#[test]
+fn no_motion_is_applied_after_a_stop_verdict() {
+    let _s = serial();
+    let stack = Stack::start();
+    let mut o = stack.observer();
+    let _nmpc = stack.nmpc(&[]);
+    let mut stops = 0;
+    for round in 0..15 {
+        assert!(o.until_moving(UP), "round {round}: not moving\n{}", stack.logs());
+        // Polling all along: the observer's buffers hold 4 samples of each topic.
+        o.until(Duration::from_millis(40 + 13 * round), |_| false);
+        let fault = now_ns();
+        stack.imu.signal(libc::SIGSTOP);
+        let stopped = until_stopped_for(&mut o, UP, StopReason::SensorStale, fault);
+        stack.imu.signal(libc::SIGCONT);
+        stopped.unwrap_or_else(|| panic!("round {round}: no stop\n{}", stack.logs()));
+        stops += 1;
+    }
+    assert!(o.until_moving(UP), "not moving at the end\n{}", stack.logs());
+    o.poll();
+    let window = safenav_base::VERDICT_READ_WINDOW_NS;
+    let m = safenav_base::motion_after_stop(&o.applied_log, &o.safety_log, window);
+    println!("{stops} stops, {} moving applied checked: {} after a stop verdict", m.moving, m.after_stop);
+    assert!(m.moving > 100, "too little motion to check: {m:?}");
+    assert_eq!(m.after_stop, 0, "moving after a stop verdict (worst {:?} ms after it)", m.max_lag_ms);
+}
+
 #[test]
 fn a_stale_estimate_stops_the_robot() {
     let _s = serial();

@@ -209,6 +209,49 @@ pub trait MotorBackend {
     fn apply(&mut self, left_radps: f64, right_radps: f64) -> Result<(), BackendError>;
 }
 
+/// The window between the base reading the verdicts and stamping what it applied, plus the
+/// verdict's hop: a verdict published inside it cannot have been seen. An RT base at the
+/// top priority needs microseconds; 0.25 ms leaves room for a cache-cold wake-up.
+pub const VERDICT_READ_WINDOW_NS: u64 = 250_000;
+
+/// Motion applied after a verdict other than `run` was published (the gate's first rule,
+/// checked from outside on the recorded `applied` and `safety` topics).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct MotionAfterStop {
+    /// Moving `applied` messages checked.
+    pub moving: usize,
+    /// Of those, stamped more than `window_ns` after a verdict other than `run` with no
+    /// `run` verdict published in between.
+    pub after_stop: usize,
+    /// The worst of them: how long after that verdict (ms).
+    pub max_lag_ms: Option<f64>,
+}
+
+/// [`MotionAfterStop`] of `applied` against `verdicts` (both as recorded; sorted here by
+/// stamp). An `applied` before the first verdict is the gate's `WatchdogSilent` case and is
+/// counted as after a stop.
+pub fn motion_after_stop(applied: &[AppliedMotion], verdicts: &[SafetyState], window_ns: u64) -> MotionAfterStop {
+    let mut v: Vec<(u64, bool)> =
+        verdicts.iter().map(|s| (s.header.stamp_ns, s.mode == SafetyMode::Run.code())).collect();
+    v.sort_unstable_by_key(|&(t, _)| t);
+    let mut out = MotionAfterStop::default();
+    for a in applied.iter().filter(|a| a.v_mps != 0.0 || a.omega_radps != 0.0) {
+        out.moving += 1;
+        // The newest verdict the base must have read before it stamped `a`, and those
+        // published since: a run verdict among them may have been read already.
+        let seen = v.partition_point(|&(t, _)| t.saturating_add(window_ns) <= a.header.stamp_ns);
+        let upto = v.partition_point(|&(t, _)| t <= a.header.stamp_ns);
+        let run = (seen > 0 && v[seen - 1].1) || v[seen..upto].iter().any(|&(_, run)| run);
+        if !run {
+            out.after_stop += 1;
+            let since = if seen > 0 { v[seen - 1].0 } else { 0 };
+            let lag = a.header.stamp_ns.saturating_sub(since) as f64 / 1e6;
+            out.max_lag_ms = Some(out.max_lag_ms.map_or(lag, |m: f64| m.max(lag)));
+        }
+    }
+    out
+}
+
 /// The simulator's wheel model subscribes to `safenav/base/applied`, which the base
 /// publishes for every backend: nothing further to send.
 #[derive(Debug, Default)]
@@ -235,6 +278,36 @@ mod tests {
     use ipc_types::{Header, SolverStatus};
 
     const NOW: u64 = 10_000 * MS;
+
+    fn verdict(mode: SafetyMode, stamp: u64) -> SafetyState {
+        safety(mode, stamp).0
+    }
+
+    fn moving_at(stamp: u64) -> AppliedMotion {
+        AppliedMotion { header: Header { stamp_ns: stamp, ..Default::default() }, v_mps: 0.1, ..Default::default() }
+    }
+
+    #[test]
+    fn motion_after_a_stop_verdict_is_found_and_the_read_window_is_not() {
+        let w = VERDICT_READ_WINDOW_NS;
+        let verdicts = [verdict(SafetyMode::Run, NOW), verdict(SafetyMode::Stopped, NOW + 20 * MS)];
+        // Moving under run, inside the read window of the stop, and 2 ms after the stop.
+        let applied = [moving_at(NOW + 10 * MS), moving_at(NOW + 20 * MS + w / 2), moving_at(NOW + 22 * MS)];
+        let m = motion_after_stop(&applied, &verdicts, w);
+        assert_eq!((m.moving, m.after_stop), (3, 1));
+        assert!((m.max_lag_ms.unwrap() - 2.0).abs() < 1e-9, "{m:?}");
+        // A zero is never a violation, a run verdict after the stop allows motion again,
+        // and motion before any verdict is after none.
+        let zero =
+            AppliedMotion { header: Header { stamp_ns: NOW + 30 * MS, ..Default::default() }, ..Default::default() };
+        let again = [verdicts[0], verdicts[1], verdict(SafetyMode::Run, NOW + 40 * MS)];
+        let m = motion_after_stop(&[zero, moving_at(NOW + 41 * MS), moving_at(NOW - MS)], &again, w);
+        assert_eq!((m.moving, m.after_stop), (2, 1));
+        // Motion right after a run verdict that ended a stop is the base obeying it.
+        let m = motion_after_stop(&[moving_at(NOW + 40 * MS + w / 10)], &again, w);
+        assert_eq!(m.after_stop, 0, "{m:?}");
+        assert_eq!(motion_after_stop(&[], &again, w), MotionAfterStop::default());
+    }
 
     fn safety(mode: SafetyMode, stamp: u64) -> (SafetyState, u64) {
         (

@@ -69,7 +69,7 @@ fn run(rt: &mut Runtime, cfg: &BaseConfig) -> Result<Exit, IpcError> {
         applied: rt.ipc().publisher::<AppliedMotion>(Producer::Base)?,
     };
     let ws = rt.ipc().waitset()?;
-    let cmd_guard = ws.attach_notification(commands.listener()).map_err(attach)?;
+    let _commands_guard = ws.attach_notification(commands.listener()).map_err(attach)?;
     let safety_guard =
         ws.attach_deadline(verdicts.listener(), Duration::from_millis(cfg.watchdog_timeout_ms)).map_err(attach)?;
     let tick = ws.attach_interval(Duration::from_millis(cfg.output_period_ms)).map_err(attach)?;
@@ -83,34 +83,33 @@ fn run(rt: &mut Runtime, cfg: &BaseConfig) -> Result<Exit, IpcError> {
 
     let result = rt.run(&ws, Some(&expiry), |wake, stats| {
         let mut periodic = wake.has_event_from(&tick) || matches!(wake, safenav_runtime::service::Wake::Timer);
-        if wake.has_event_from(&cmd_guard) {
-            let mut newest = None;
-            match commands.receive_each(|c| newest = Some(*c)) {
-                Ok(r) => {
-                    stats.count(&r);
-                    if r.rejected > 0 {
-                        // A garbage command means a broken controller: forget its last good one.
-                        inputs.command = None;
-                        inputs.command_rejected = true;
-                    } else if let Some(c) = newest {
-                        inputs.command = Some(c);
-                        inputs.command_rejected = false;
-                        expiry.set_at_ns(c.valid_until_ns);
-                    }
+        // Whatever woke the base, it decides on everything pending, verdicts first: a
+        // command (or the tick) handled while a "stop" waited unread would be applied under
+        // the verdict before it.
+        match verdicts.receive_latest() {
+            Ok((latest, r)) => {
+                stats.count(&r);
+                if let Some(s) = latest {
+                    inputs.safety = Some((s, now_ns()));
                 }
-                Err(e) => stats.error(e.to_string()),
             }
+            Err(e) => stats.error(e.to_string()),
         }
-        if wake.has_event_from(&safety_guard) {
-            match verdicts.receive_latest() {
-                Ok((latest, r)) => {
-                    stats.count(&r);
-                    if let Some(s) = latest {
-                        inputs.safety = Some((s, now_ns()));
-                    }
+        let mut newest = None;
+        match commands.receive_each(|c| newest = Some(*c)) {
+            Ok(r) => {
+                stats.count(&r);
+                if r.rejected > 0 {
+                    // A garbage command means a broken controller: forget its last good one.
+                    inputs.command = None;
+                    inputs.command_rejected = true;
+                } else if let Some(c) = newest {
+                    inputs.command = Some(c);
+                    inputs.command_rejected = false;
+                    expiry.set_at_ns(c.valid_until_ns);
                 }
-                Err(e) => stats.error(e.to_string()),
             }
+            Err(e) => stats.error(e.to_string()),
         }
         if wake.has_missed_deadline(&safety_guard) {
             periodic = true;

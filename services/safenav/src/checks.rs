@@ -1,5 +1,5 @@
 //! Whole-run checks of a multi-process run, from what it recorded and what it left behind:
-//! motion on stale commands, the domain's iceoryx2 files (leaks, who may read them), what a
+//! motion on stale commands or after a stop verdict, the domain's iceoryx2 files (leaks, who may read them), what a
 //! CPU stress did to the deadlines, and the soak's trends (memory, loop latency).
 
 use crate::record::Record;
@@ -68,6 +68,15 @@ pub fn stale_motion_between(rec: &Record, from_ns: u64, to_ns: u64, tolerance_ns
         }
     }
     s
+}
+
+/// Motion the base applied after the watchdog had published a verdict other than run
+/// ([`safenav_base::motion_after_stop`] on the recorded topics).
+pub fn motion_after_stop(rec: &Record) -> Value {
+    let window = safenav_base::VERDICT_READ_WINDOW_NS;
+    let m = safenav_base::motion_after_stop(&rec.applied, &rec.safety, window);
+    json!({"moving_checked": m.moving, "after_stop": m.after_stop, "max_lag_ms": m.max_lag_ms,
+           "read_window_ms": window as f64 / 1e6})
 }
 
 /// One iceoryx2 file of a domain.

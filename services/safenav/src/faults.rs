@@ -426,6 +426,11 @@ pub fn run_losses(r: &Value) -> Vec<String> {
         Some(n) => lost.push(format!("{n} moving on a stale command")),
         None => lost.push("no stale-motion check".into()),
     }
+    match r["motion_after_stop"]["after_stop"].as_u64() {
+        Some(0) => {}
+        Some(n) => lost.push(format!("{n} moving after a stop verdict")),
+        None => lost.push("no motion-after-stop check".into()),
+    }
     let dead: Vec<&str> = r["alive_at_end"]
         .as_object()
         .into_iter()
@@ -703,6 +708,7 @@ pub fn to_json(results: &[RunResult], wall_s: f64, ok: bool) -> Value {
             "lost": r.lost,
             "collisions": r.report["collisions"],
             "stale_motion": r.report["stale_motion"],
+            "motion_after_stop": r.report["motion_after_stop"],
             "alive_at_end": r.report["alive_at_end"],
             "restarts": r.report["restarts"],
             "deadline_misses": r.report["deadline_misses"],
@@ -1070,15 +1076,20 @@ mod tests {
 
     #[test]
     fn whole_run_losses_name_what_was_lost() {
-        let good = json!({"collisions": 0, "stale_motion": {"stale": 0}, "alive_at_end": {"ekf": true, "base": true},
+        let good = json!({"collisions": 0, "stale_motion": {"stale": 0}, "motion_after_stop": {"after_stop": 0}, "alive_at_end": {"ekf": true, "base": true},
                           "ipc": {"leaked": false, "secure": true}});
         assert!(run_losses(&good).is_empty());
-        let bad = json!({"collisions": 1, "stale_motion": {"stale": 3}, "alive_at_end": {"ekf": false, "base": true},
+        let bad = json!({"collisions": 1, "stale_motion": {"stale": 3}, "motion_after_stop": {"after_stop": 2}, "alive_at_end": {"ekf": false, "base": true},
                          "ipc": {"leaked": true, "secure": false, "left_after_shutdown": ["x"], "other_accessible": {"y": "0666"}}});
         let l = run_losses(&bad).join(" | ");
-        for says in
-            ["1 collisions", "3 moving on a stale", "not running at the end: ekf", "left after shutdown", "others may"]
-        {
+        for says in [
+            "1 collisions",
+            "3 moving on a stale",
+            "2 moving after a stop",
+            "not running at the end: ekf",
+            "left after shutdown",
+            "others may",
+        ] {
             assert!(l.contains(says), "{l}");
         }
         assert!(!run_losses(&json!({})).is_empty(), "a report without the checks is not a pass");

@@ -339,6 +339,7 @@ pub fn execute(args: &RunArgs, shutdown: &Shutdown) -> Result<Executed, Box<dyn 
     let mut report = build_report(&scenario, &rec, &outcome, &restarts, &cpu);
     report["faults"] = faults.report(&rec);
     report["stale_motion"] = crate::checks::stale_motion(&rec, crate::checks::STALE_TOLERANCE_NS).to_json();
+    report["motion_after_stop"] = crate::checks::motion_after_stop(&rec);
     report["alive_at_end"] = json!(alive);
     report["realtime"] = realtime;
     report["ipc"] =
