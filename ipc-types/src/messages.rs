@@ -631,7 +631,7 @@ pub struct TruthObstacle {
 /// The simulator's ground truth, for evaluation.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("safenav.GroundTruth.v1")]
+#[type_name("safenav.GroundTruth.v2")]
 pub struct GroundTruth {
     pub header: Header,
     pub sim_time_s: f64,
@@ -645,6 +645,13 @@ pub struct GroundTruth {
     pub min_range_bearing_rad: f64,
     pub obstacle_count: u32,
     pub reserved: u32,
+    /// `command_stamp_ns` of the applied motion behind the last non-zero wheel target the
+    /// simulated motor controller drove since the previous truth (0: the wheels were told
+    /// zero throughout). With [`Self::drive_until_ns`], stale motion is measured at the
+    /// wheels, not only in the base's messages (v2).
+    pub drive_command_stamp_ns: u64,
+    /// Until when (ns, the stamps' clock) that target was in force.
+    pub drive_until_ns: u64,
     pub obstacles: [TruthObstacle; MAX_TRUTH_OBSTACLES],
 }
 
@@ -661,6 +668,8 @@ impl Default for GroundTruth {
             min_range_bearing_rad: 0.0,
             obstacle_count: 0,
             reserved: 0,
+            drive_command_stamp_ns: 0,
+            drive_until_ns: 0,
             obstacles: [TruthObstacle::default(); MAX_TRUTH_OBSTACLES],
         }
     }
@@ -698,5 +707,5 @@ assert_layout! {
     AppliedMotion => 40 + 32 + 8 + 8 + 8,
     Health => 40 + 16 + 8 + 40 + 32 + HEALTH_TEXT_LEN,
     TruthObstacle => 8 + 16 + 16 + 16 + 8 + 8,
-    GroundTruth => 40 + 8 + 24 + 16 + 8 + 8 + 8 + 8 + 8 + 72 * MAX_TRUTH_OBSTACLES,
+    GroundTruth => 40 + 8 + 24 + 16 + 8 + 8 + 8 + 8 + 8 + 16 + 72 * MAX_TRUTH_OBSTACLES,
 }

@@ -70,6 +70,63 @@ pub fn stale_motion_between(rec: &Record, from_ns: u64, to_ns: u64, tolerance_ns
     s
 }
 
+/// [`stale_motion_between`] at the wheels: every ground truth whose simulated motor
+/// controller held a non-zero target since the previous one (`drive_*`, GroundTruth.v2),
+/// against the `valid_until_ns` of the command behind that target. This sees what the
+/// base's messages cannot: a base that falls silent leaves the wheels on their last target
+/// until the motor controller's own timeout. `moving` counts the truths with a drive.
+pub fn stale_wheels_between(rec: &Record, from_ns: u64, to_ns: u64, tolerance_ns: u64) -> StaleMotion {
+    stale_wheels_outside(rec, from_ns, to_ns, &[], tolerance_ns).0
+}
+
+/// [`stale_wheels_between`] leaving out the truths inside `excused` windows, and how many
+/// stale ones those held.
+fn stale_wheels_outside(
+    rec: &Record,
+    from_ns: u64,
+    to_ns: u64,
+    excused: &[(u64, u64)],
+    tolerance_ns: u64,
+) -> (StaleMotion, usize) {
+    let valid_until: HashMap<u64, u64> = rec.commands.iter().map(|c| (c.header.stamp_ns, c.valid_until_ns)).collect();
+    let mut s = StaleMotion { max_overshoot_ms: f64::NEG_INFINITY, ..StaleMotion::default() };
+    let mut in_excused = 0;
+    for g in rec.truth.iter().filter(|g| (from_ns..=to_ns).contains(&g.header.stamp_ns)) {
+        if g.drive_command_stamp_ns == 0 {
+            continue;
+        }
+        s.moving += 1;
+        let Some(&until) = valid_until.get(&g.drive_command_stamp_ns) else {
+            s.unmatched += 1;
+            continue;
+        };
+        if g.drive_until_ns > until.saturating_add(tolerance_ns)
+            && excused.iter().any(|&(a, b)| (a..=b).contains(&g.header.stamp_ns))
+        {
+            in_excused += 1;
+            continue;
+        }
+        s.max_overshoot_ms = s.max_overshoot_ms.max((g.drive_until_ns as f64 - until as f64) / 1e6);
+        if g.drive_until_ns > until.saturating_add(tolerance_ns) {
+            s.stale += 1;
+        }
+    }
+    (s, in_excused)
+}
+
+/// The report's stale motion at the wheels over the whole run. While the base is down
+/// (`base_down`: its kill or stop faults, to the motor controller's timeout after) nothing
+/// of ours can stop the wheels but that timeout, which `safenav faults` times on its own
+/// (`wheels_stopped_after_ms`): stale truths there are counted apart.
+pub fn stale_wheels_report(rec: &Record, base_down: &[(u64, u64)]) -> Value {
+    let (s, during) = stale_wheels_outside(rec, 0, u64::MAX, base_down, STALE_TOLERANCE_NS);
+    let mut v = s.to_json();
+    v["driven_checked"] = v["moving_checked"].take();
+    v.as_object_mut().map(|m| m.remove("moving_checked"));
+    v["stale_while_base_down"] = json!(during);
+    v
+}
+
 /// Motion the base applied after the watchdog had published a verdict other than run
 /// ([`safenav_base::motion_after_stop`] on the recorded topics).
 pub fn motion_after_stop(rec: &Record) -> Value {
@@ -185,6 +242,7 @@ pub fn stress_window(rec: &Record, from_ns: u64, to_ns: u64) -> Value {
         .filter(|w| w[1].mode != SafetyMode::Run.code() && w[0].mode == SafetyMode::Run.code())
         .count();
     let stale = stale_motion_between(rec, from_ns, until, STALE_TOLERANCE_NS);
+    let wheels = stale_wheels_between(rec, from_ns, until, STALE_TOLERANCE_NS);
     json!({
         "threads": std::thread::available_parallelism().map_or(2, |n| n.get()),
         "deadline_misses": diff(2),
@@ -192,6 +250,8 @@ pub fn stress_window(rec: &Record, from_ns: u64, to_ns: u64) -> Value {
         "stops_seen": not_run,
         "stale_motion": stale.stale,
         "moving_checked": stale.moving,
+        "stale_wheels": wheels.stale,
+        "driven_checked": wheels.moving,
     })
 }
 
@@ -321,6 +381,42 @@ mod tests {
         let early = stale_motion_between(&rec, 0, 1_200 * MS, STALE_TOLERANCE_NS);
         assert_eq!((early.moving, early.stale), (4, 0));
         assert_eq!(stale_motion(&Record::default(), 0).to_json()["max_overshoot_ms"], Value::Null);
+    }
+
+    fn truth(stamp: u64, drive_command: u64, drive_until: u64) -> ipc_types::GroundTruth {
+        let mut g = ipc_types::GroundTruth {
+            drive_command_stamp_ns: drive_command,
+            drive_until_ns: drive_until,
+            ..Default::default()
+        };
+        g.header.stamp_ns = stamp;
+        g
+    }
+
+    #[test]
+    fn wheels_driven_past_their_commands_deadline_are_stale_where_the_base_said_nothing() {
+        // The base's last message was in time; its wheels went on to the motor timeout.
+        let rec = Record {
+            commands: vec![command(1_000 * MS, 100 * MS)],
+            applied: vec![applied(1_090 * MS, 0.1, 1_000 * MS)],
+            truth: vec![
+                truth(1_080 * MS, 1_000 * MS, 1_080 * MS),
+                truth(1_100 * MS, 1_000 * MS, 1_100 * MS),
+                truth(1_120 * MS, 1_000 * MS, 1_120 * MS), // 20 ms past the deadline
+                truth(1_140 * MS, 1_000 * MS, 1_125 * MS), // driven until 25 ms past, then zero
+                truth(1_160 * MS, 0, 0),                   // zero throughout
+                truth(1_180 * MS, 9 * MS, 1_180 * MS),     // a command the recording lacks
+            ],
+            ..Record::default()
+        };
+        assert_eq!(stale_motion(&rec, STALE_TOLERANCE_NS).stale, 0, "the messages look fine");
+        let w = stale_wheels_between(&rec, 0, u64::MAX, STALE_TOLERANCE_NS);
+        assert_eq!((w.moving, w.stale, w.unmatched), (5, 2, 1), "{w:?}");
+        assert!((w.max_overshoot_ms - 25.0).abs() < 1e-9, "{w:?}");
+        // While the base is down only the motor timeout stops the wheels: counted apart.
+        let r = stale_wheels_report(&rec, &[(1_095 * MS, 1_130 * MS)]);
+        assert_eq!((r["stale"].as_u64(), r["stale_while_base_down"].as_u64()), (Some(1), Some(1)), "{r}");
+        assert_eq!(r["driven_checked"], 5, "{r}");
     }
 
     #[test]

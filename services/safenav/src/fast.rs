@@ -25,7 +25,7 @@ use safenav_nmpc::controller::Controller;
 use safenav_nmpc::service::{control_step, fill_command};
 use safenav_rplidar::scan::Assembler;
 use safenav_sim::emulator::rplidar::{RplidarConfig as LidarDeviceConfig, standard_node};
-use safenav_sim::robot::Robot;
+use safenav_sim::robot::{Drive, Robot};
 use safenav_sim::scenario::Scenario;
 use safenav_sim::sensors::Snapshot;
 use safenav_watchdog::{Watchdog, WatchdogConfig};
@@ -143,6 +143,9 @@ pub fn simulate(
     let mut last_motion = None;
     // The wheel speeds the base set at the previous step: they drive the physics up to now.
     let mut wheels = [0.0f64; 2];
+    // The command behind `wheels`, and what the wheels were driven to since the last truth.
+    let mut wheels_command = 0u64;
+    let mut drive = Drive::default();
 
     let (mut s_imu, mut s_lidar, mut s_radar, mut s_est) = (
         Stamper::new(Producer::Imu),
@@ -170,6 +173,7 @@ pub fn simulate(
         // wheels from now on, as it does on the robot.
         if tick > 0 {
             robot.step(&params, wheels, PHYSICS_DT_NS as f64 / 1e9, &mut rng_physics);
+            drive.held(wheels, wheels_command, now);
         }
         snap.t = t;
         snap.robot = robot.pose;
@@ -221,6 +225,7 @@ pub fn simulate(
         });
         let mut a = applied_message(&base_cfg, &motion, first_of.as_ref());
         wheels = [a.wheel_left_radps, a.wheel_right_radps];
+        wheels_command = a.command_stamp_ns;
         if ms.is_multiple_of(20) || last_motion != Some((motion.v_mps, motion.omega_radps, motion.command_seq)) {
             last_motion = Some((motion.v_mps, motion.omega_radps, motion.command_seq));
             a.header = Header {
@@ -237,7 +242,7 @@ pub fn simulate(
             (robot.pose.x - goal[0]).hypot(robot.pose.y - goal[1]) < sc.goal.tolerance_m && robot.v_mps.abs() < 0.02;
         if ms.is_multiple_of(20) || at_goal {
             let mut g = GroundTruth { header: s_truth.header(now, now), ..GroundTruth::default() };
-            safenav_sim::truth::fill(&mut g, t, &robot, &snap.placed);
+            safenav_sim::truth::fill(&mut g, t, &robot, drive.take(), &snap.placed);
             rec.truth.push(g);
         }
 

@@ -314,6 +314,8 @@ pub fn classify(inj: &Injection, o: &Value, ctx: &Context) -> FaultResult {
         let (misses, stops) = (s["deadline_misses"].as_u64().unwrap_or(0), s["stops_seen"].as_u64().unwrap_or(0));
         if s["stale_motion"].as_u64() != Some(0) {
             Status::Lost(format!("{} moving on a stale command", s["stale_motion"]))
+        } else if s["stale_wheels"].as_u64() != Some(0) {
+            Status::Lost(format!("wheels driven on a stale command in {} truths", s["stale_wheels"]))
         } else if misses > 0 && stops == 0 {
             Status::Lost(format!("{misses} deadline misses and no stop"))
         } else if stops > 0 && !back {
@@ -425,6 +427,11 @@ pub fn run_losses(r: &Value) -> Vec<String> {
         Some(0) => {}
         Some(n) => lost.push(format!("{n} moving on a stale command")),
         None => lost.push("no stale-motion check".into()),
+    }
+    match r["stale_motion_wheels"]["stale"].as_u64() {
+        Some(0) => {}
+        Some(n) => lost.push(format!("wheels driven on a stale command in {n} truths")),
+        None => lost.push("no stale-motion check at the wheels".into()),
     }
     match r["motion_after_stop"]["after_stop"].as_u64() {
         Some(0) => {}
@@ -709,6 +716,7 @@ pub fn to_json(results: &[RunResult], wall_s: f64, ok: bool) -> Value {
             "collisions": r.report["collisions"],
             "stale_motion": r.report["stale_motion"],
             "motion_after_stop": r.report["motion_after_stop"],
+            "stale_motion_wheels": r.report["stale_motion_wheels"],
             "alive_at_end": r.report["alive_at_end"],
             "restarts": r.report["restarts"],
             "deadline_misses": r.report["deadline_misses"],
@@ -1025,7 +1033,8 @@ mod tests {
         let stress = injection("stress", "cpu", 10.0, 4.0);
         let with = |misses: u64, stops: u64, stale: u64, resumed: Option<f64>| {
             let mut o = outcome(Some(1.0), Some(2.0), resumed);
-            o["stress"] = json!({"deadline_misses": misses, "stops_seen": stops, "stale_motion": stale});
+            o["stress"] = json!({"deadline_misses": misses, "stops_seen": stops, "stale_motion": stale,
+                                 "stale_wheels": 0});
             classify(&stress, &o, &Context { back_by_s: 20.0, ..ctx() }).status
         };
         assert_eq!(with(0, 0, 0, None), Status::Survived);
@@ -1033,6 +1042,11 @@ mod tests {
         assert!(matches!(with(12, 0, 0, Some(4_500.0)), Status::Lost(w) if w.contains("no stop")));
         assert!(matches!(with(12, 5, 1, Some(4_500.0)), Status::Lost(w) if w.contains("stale")));
         assert!(matches!(with(12, 5, 0, None), Status::Lost(_)));
+        // Wheels on a stale target that no message of the base shows.
+        let mut o = outcome(Some(1.0), Some(2.0), Some(4_500.0));
+        o["stress"] = json!({"deadline_misses": 3, "stops_seen": 1, "stale_motion": 0, "stale_wheels": 2});
+        let st = classify(&stress, &o, &Context { back_by_s: 20.0, ..ctx() }).status;
+        assert!(matches!(&st, Status::Lost(w) if w.contains("wheels")), "{st:?}");
     }
 
     #[test]
@@ -1076,10 +1090,10 @@ mod tests {
 
     #[test]
     fn whole_run_losses_name_what_was_lost() {
-        let good = json!({"collisions": 0, "stale_motion": {"stale": 0}, "motion_after_stop": {"after_stop": 0}, "alive_at_end": {"ekf": true, "base": true},
+        let good = json!({"collisions": 0, "stale_motion": {"stale": 0}, "motion_after_stop": {"after_stop": 0}, "stale_motion_wheels": {"stale": 0}, "alive_at_end": {"ekf": true, "base": true},
                           "ipc": {"leaked": false, "secure": true}});
         assert!(run_losses(&good).is_empty());
-        let bad = json!({"collisions": 1, "stale_motion": {"stale": 3}, "motion_after_stop": {"after_stop": 2}, "alive_at_end": {"ekf": false, "base": true},
+        let bad = json!({"collisions": 1, "stale_motion": {"stale": 3}, "motion_after_stop": {"after_stop": 2}, "stale_motion_wheels": {"stale": 4}, "alive_at_end": {"ekf": false, "base": true},
                          "ipc": {"leaked": true, "secure": false, "left_after_shutdown": ["x"], "other_accessible": {"y": "0666"}}});
         let l = run_losses(&bad).join(" | ");
         for says in [

@@ -206,6 +206,8 @@ impl ToJson for GroundTruth {
             "yaw_rate_radps": self.yaw_rate_radps,
             "min_range_m": num(self.min_range_m),
             "min_range_bearing_rad": self.min_range_bearing_rad,
+            "drive_command_stamp_ns": self.drive_command_stamp_ns,
+            "drive_until_ns": self.drive_until_ns,
             "obstacles": self.obstacles().iter().map(|o| json!({
                 "id": o.id,
                 "shape": code_name(o.shape, ShapeKind::from_u32),
@@ -359,6 +361,14 @@ impl<'a> Obj<'a> {
         match self.get(key)?.as_u64() {
             Some(x) => Ok(x),
             None => err(&self.path(key), "not an unsigned integer"),
+        }
+    }
+
+    /// [`Self::u64`] of a key that older recordings lack (absent or null: 0).
+    fn opt_u64(&self, key: &str) -> Result<u64, JsonError> {
+        match self.map.get(key) {
+            None | Some(Value::Null) => Ok(0),
+            Some(_) => self.u64(key),
         }
     }
 
@@ -661,6 +671,9 @@ impl FromJson for GroundTruth {
             yaw_rate_radps: o.f64("yaw_rate_radps")?,
             min_range_m: o.range("min_range_m")?,
             min_range_bearing_rad: o.f64("min_range_bearing_rad")?,
+            // Absent in recordings from before GroundTruth.v2: no drive known.
+            drive_command_stamp_ns: o.opt_u64("drive_command_stamp_ns")?,
+            drive_until_ns: o.opt_u64("drive_until_ns")?,
             obstacle_count: obstacles.len() as u32,
             ..GroundTruth::default()
         };
@@ -877,6 +890,8 @@ mod tests {
             min_range_m: f64::INFINITY,
             min_range_bearing_rad: 1.5,
             obstacle_count: 2,
+            drive_command_stamp_ns: 9_007_199_254_740_993,
+            drive_until_ns: u64::MAX - 2,
             ..GroundTruth::default()
         };
         truth.obstacles[0] = TruthObstacle {
@@ -898,6 +913,12 @@ mod tests {
             reserved: 0,
         };
         round_trip(&truth);
+        // A recording from before GroundTruth.v2 has no drive: read as none.
+        let mut old = truth.to_json();
+        old.as_object_mut().unwrap().remove("drive_command_stamp_ns");
+        old.as_object_mut().unwrap().remove("drive_until_ns");
+        let t = GroundTruth::from_json(&old).unwrap();
+        assert_eq!((t.drive_command_stamp_ns, t.drive_until_ns), (0, 0));
     }
 
     #[test]

@@ -339,6 +339,7 @@ pub fn execute(args: &RunArgs, shutdown: &Shutdown) -> Result<Executed, Box<dyn 
     let mut report = build_report(&scenario, &rec, &outcome, &restarts, &cpu);
     report["faults"] = faults.report(&rec);
     report["stale_motion"] = crate::checks::stale_motion(&rec, crate::checks::STALE_TOLERANCE_NS).to_json();
+    report["stale_motion_wheels"] = crate::checks::stale_wheels_report(&rec, &faults.base_down());
     report["motion_after_stop"] = crate::checks::motion_after_stop(&rec);
     report["alive_at_end"] = json!(alive);
     report["realtime"] = realtime;
@@ -678,6 +679,20 @@ impl Faults {
         if let Some(h) = self.hogs.take() {
             tracing::info!(threads = h.threads(), "stress over");
         }
+    }
+
+    /// When the base was dead or hung by a fault: from the fault to its end (a kill's is at
+    /// once; the restarted base applies zero first) plus the motor controller's own timeout
+    /// and the truth's 20 ms period, with 30 ms to spare.
+    fn base_down(&self) -> Vec<(u64, u64)> {
+        let timeout_ns = (safenav_sim::robot::RobotParams::default().command_timeout_s * 1e9) as u64;
+        let restart_ns = 50_000_000;
+        self.list
+            .iter()
+            .zip(&self.fired_ns)
+            .filter(|(f, _)| f.is_process_fault() && f.target == "base")
+            .filter_map(|(f, fired)| fired.map(|at| (at, at + (f.duration_s * 1e9) as u64 + timeout_ns + restart_ns)))
+            .collect()
     }
 
     fn report(&self, rec: &Record) -> serde_json::Value {

@@ -18,7 +18,7 @@ use safenav_runtime::ipc::{IpcError, Publisher};
 use safenav_runtime::service::{CommonArgs, Exit, Runtime};
 use safenav_sim::emulator::{Fault, a121, bno055, rplidar};
 use safenav_sim::radar::RadarModel;
-use safenav_sim::robot::Robot;
+use safenav_sim::robot::{Drive, Robot};
 use safenav_sim::scenario::Scenario;
 use safenav_sim::sensors::Snapshot;
 use std::path::PathBuf;
@@ -171,6 +171,9 @@ fn run(rt: &mut Runtime, sc: &Scenario, links: &std::path::Path, faults: &[(Stri
     let mut rng = rand::rngs::StdRng::seed_from_u64(sc.seed);
     let mut wheels = [0.0f64; 2];
     let mut wheels_at = 0.0f64;
+    // The command behind `wheels`, and what the wheels were driven to since the last truth.
+    let mut wheels_command = 0u64;
+    let mut drive = Drive::default();
     let mut last_t = 0.0f64;
     let mut ticks = 0u64;
     rt.ready();
@@ -180,7 +183,9 @@ fn run(rt: &mut Runtime, sc: &Scenario, links: &std::path::Path, faults: &[(Stri
         if !wake.has_event_from(&tick) {
             return CallbackProgression::Continue;
         }
-        let t = start.elapsed().as_secs_f64();
+        let (t, t_ns) = (start.elapsed().as_secs_f64(), now_ns());
+        // Sim time `at` on the stamps' clock.
+        let ns_at = |at: f64| t_ns.saturating_sub(((t - at).max(0.0) * 1e9) as u64);
         // A motor controller stops by itself when commands stop coming.
         let target = |wheels, at: f64, now: f64| if now - at > params.command_timeout_s { [0.0; 2] } else { wheels };
         match applied.receive_latest() {
@@ -188,17 +193,22 @@ fn run(rt: &mut Runtime, sc: &Scenario, links: &std::path::Path, faults: &[(Stri
                 stats.count(&r);
                 // The wheels had the old speeds until the base applied the new ones (its
                 // stamp, on the same monotonic clock), and the new ones since.
-                let ago = now_ns().saturating_sub(a.header.stamp_ns) as f64 / 1e9;
+                let ago = t_ns.saturating_sub(a.header.stamp_ns) as f64 / 1e9;
                 let applied_at = (t - ago).clamp(last_t, t);
-                robot.step(&params, target(wheels, wheels_at, applied_at), applied_at - last_t, &mut rng);
+                let held = target(wheels, wheels_at, applied_at);
+                robot.step(&params, held, applied_at - last_t, &mut rng);
+                drive.held(held, wheels_command, ns_at(applied_at));
                 last_t = applied_at;
                 wheels = [a.wheel_left_radps, a.wheel_right_radps];
+                wheels_command = a.command_stamp_ns;
                 wheels_at = applied_at;
             }
             Ok((None, r)) => stats.count(&r),
             Err(e) => stats.error(e.to_string()),
         }
-        robot.step(&params, target(wheels, wheels_at, t), t - last_t, &mut rng);
+        let held = target(wheels, wheels_at, t);
+        robot.step(&params, held, t - last_t, &mut rng);
+        drive.held(held, wheels_command, t_ns);
         last_t = t;
         let placed = world.placed(t);
         {
@@ -212,7 +222,7 @@ fn run(rt: &mut Runtime, sc: &Scenario, links: &std::path::Path, faults: &[(Stri
         }
         ticks += 1;
         if ticks.is_multiple_of(4) {
-            publish_truth(&mut truth, t, &robot, &placed, stats);
+            publish_truth(&mut truth, t, &robot, drive.take(), &placed, stats);
         }
         if t > duration {
             tracing::info!("scenario time is up ({duration} s)");
@@ -235,11 +245,12 @@ fn publish_truth(
     truth: &mut Publisher<GroundTruth>,
     t: f64,
     robot: &Robot,
+    drive: Drive,
     placed: &[safenav_sim::world::Placed],
     stats: &mut safenav_runtime::service::Stats,
 ) {
     let result = truth.publish_with(|g| {
-        safenav_sim::truth::fill(g, t, robot, placed);
+        safenav_sim::truth::fill(g, t, robot, drive, placed);
         g.header.source_stamp_ns = now_ns();
     });
     match result {

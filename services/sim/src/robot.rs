@@ -38,6 +38,31 @@ impl Default for RobotParams {
     }
 }
 
+/// What the motor controller drove the wheels to since the last ground truth: the command
+/// behind the last non-zero target and until when that target was in force. Stale motion
+/// is measured from this, at the wheels, not from what the base said it applied.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Drive {
+    /// `command_stamp_ns` of the applied motion behind the target (0: none non-zero).
+    pub command_stamp_ns: u64,
+    /// The end of the last interval with a non-zero target (ns).
+    pub until_ns: u64,
+}
+
+impl Drive {
+    /// The wheels were driven to `target` on behalf of `command_stamp_ns` up to `until_ns`.
+    pub fn held(&mut self, target: [f64; 2], command_stamp_ns: u64, until_ns: u64) {
+        if target != [0.0; 2] {
+            *self = Self { command_stamp_ns, until_ns };
+        }
+    }
+
+    /// What was driven since the last call (for the truth message), and forget it.
+    pub fn take(&mut self) -> Self {
+        std::mem::take(self)
+    }
+}
+
 /// The robot's state.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Robot {

@@ -1,12 +1,15 @@
 //! Ground truth as the evaluation sees it: the same fill for the live simulator and for
 //! fast mode, so both report the same d (robot centre to the nearest obstacle surface).
 
-use crate::robot::Robot;
+use crate::robot::{Drive, Robot};
 use crate::world::{Placed, Shape, V2, World};
 use ipc_types::{GroundTruth, ShapeKind, TruthObstacle};
 
-/// Writes the truth at simulated time `t` into `g` (not the header).
-pub fn fill(g: &mut GroundTruth, t: f64, robot: &Robot, placed: &[Placed]) {
+/// Writes the truth at simulated time `t` into `g` (not the header), with what the wheels
+/// were driven to since the previous truth.
+pub fn fill(g: &mut GroundTruth, t: f64, robot: &Robot, drive: Drive, placed: &[Placed]) {
+    g.drive_command_stamp_ns = drive.command_stamp_ns;
+    g.drive_until_ns = drive.until_ns;
     let p = [robot.pose.x, robot.pose.y];
     let nearest = World::nearest(placed, p);
     g.sim_time_s = t;
