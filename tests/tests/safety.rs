@@ -133,6 +133,45 @@ fn a_late_nmpc_stops_the_robot() {
     assert!(counters[2] >= 5, "deadline misses counted: {counters:?}");
 }
 
+/// A controller a few ms late every period (105 ms, the scheduling delay of a loaded
+/// machine) is not a missed deadline: the base zeroes the wheels at each command's
+/// `valid_until` by itself and takes the late one at once, and the watchdog does not latch
+/// a stop that would cost `resume_after` commands.
+#[test]
+fn a_controller_a_few_ms_late_is_jitter_not_a_stop() {
+    let _s = serial();
+    let stack = Stack::start();
+    let mut o = stack.observer();
+    let _nmpc = stack.nmpc(&["--slow-after", "10", "--slow-rate", "9.524"]);
+    assert!(o.until_moving(UP), "{}", stack.logs());
+    // Past the first 10 commands, 2 s of 105 ms gaps.
+    o.until(Duration::from_millis(1200), |_| false);
+    let from = now_ns();
+    o.until(Duration::from_millis(2000), |_| false);
+    let stops: Vec<_> =
+        o.safety_log.iter().filter(|s| s.header.stamp_ns > from && mode_of(s).0 != Some(SafetyMode::Run)).collect();
+    let gaps: Vec<u64> = o
+        .command_log
+        .windows(2)
+        .filter(|w| w[0].header.stamp_ns > from)
+        .map(|w| w[1].header.stamp_ns - w[0].header.stamp_ns)
+        .collect();
+    let late = gaps.iter().filter(|&&g| g > 100 * MS).count();
+    println!(
+        "{} gaps after {from}, {late} over 100 ms, max {:.1} ms",
+        gaps.len(),
+        gaps.iter().max().copied().unwrap_or(0) as f64 / 1e6
+    );
+    assert!(late >= 10, "the controller was not late: {gaps:?}");
+    assert!(
+        stops.is_empty(),
+        "the watchdog stopped on jitter: {} verdicts, the first {:?}",
+        stops.len(),
+        stops.first().map(|s| mode_of(s))
+    );
+    assert!(stale_motion(&o, 105 * MS).is_empty(), "motion on an expired command");
+}
+
 /// A live but hung input process (SIGSTOP: no exit to detect): the watchdog must stop the
 /// robot on the age of what it publishes within `budget_ns`, and let it move once it is
 /// fresh again.

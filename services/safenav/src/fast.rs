@@ -202,7 +202,7 @@ pub fn simulate(
         if verdict_due {
             // The WaitSet deadline, in simulated time.
             if let Some(c) = gate_in.command
-                && now.saturating_sub(c.header.stamp_ns) > wd.config().command.deadline_ms * MS
+                && now.saturating_sub(c.header.stamp_ns) > wd.config().command.late_limit_ns()
             {
                 wd.on_deadline_missed();
             }

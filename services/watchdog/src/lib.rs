@@ -5,9 +5,11 @@
 //! latest verdict is `run` (and stops on its own if verdicts stop coming).
 //!
 //! ## It forces a stop when
-//! - no `ControlCommand` arrived within `command.deadline_ms` (iceoryx2 WaitSet deadline on
-//!   the command topic's listener, not polling), or the last command's `valid_until_ns` has
-//!   passed;
+//! - no `ControlCommand` arrived within `command.deadline_ms` + `jitter_tolerance_ms`
+//!   (iceoryx2 WaitSet deadline on the command topic's listener, not polling), or the last
+//!   command's `valid_until_ns` passed that long ago. A command a few ms late is a
+//!   scheduling delay, not a fault: the base has zeroed the wheels at `valid_until_ns` by
+//!   itself and takes the late command at once, with no latched stop;
 //! - a command is invalid: rejected by validation (NaN, …), stamped in the future, or beyond
 //!   `command.v_max_mps` / `command.omega_max_radps`;
 //! - the NMPC reports `Failed` / `NoInput` (stop) or `Halted` (mode `halted`: no feasible
@@ -35,6 +37,7 @@
 //! publish_period_ms = 20
 //! [command]
 //! deadline_ms = 100
+//! jitter_tolerance_ms = 10
 //! v_max_mps = 0.15
 //! omega_max_radps = 0.8
 //! resume_after = 3
@@ -68,6 +71,12 @@ const MS: u64 = 1_000_000;
 #[serde(default, deny_unknown_fields)]
 pub struct CommandConfig {
     pub deadline_ms: u64,
+    /// A command this much later than `deadline_ms` (or than its `valid_until_ns`) is not
+    /// yet a missed deadline: a few ms of scheduling delay on a loaded machine. The base
+    /// still zeroes the wheels at `valid_until_ns` on its own, so a hung or dead NMPC means
+    /// zero applied within `command_valid_ms` of its last command whatever this is; it only
+    /// spares the latched stop (and its `resume_after` commands) for a late-by-a-hair one.
+    pub jitter_tolerance_ms: u64,
     pub v_max_mps: f64,
     pub omega_max_radps: f64,
     pub resume_after: u32,
@@ -75,10 +84,19 @@ pub struct CommandConfig {
     pub future_tolerance_ms: u64,
 }
 
+impl CommandConfig {
+    /// How old the last command may be before the deadline counts as missed (ns):
+    /// `deadline_ms` + `jitter_tolerance_ms`. The WaitSet deadline is this long.
+    pub fn late_limit_ns(&self) -> u64 {
+        (self.deadline_ms + self.jitter_tolerance_ms) * MS
+    }
+}
+
 impl Default for CommandConfig {
     fn default() -> Self {
         Self {
             deadline_ms: 100,
+            jitter_tolerance_ms: 10,
             v_max_mps: 0.15,
             omega_max_radps: 0.8,
             resume_after: 3,
@@ -153,6 +171,15 @@ impl Config for WatchdogConfig {
         let c = &self.command;
         if c.deadline_ms == 0 || c.deadline_ms > 10_000 {
             return Err(Invalid::new("command.deadline_ms", format!("must be 1..=10000 ms, got {}", c.deadline_ms)));
+        }
+        if c.jitter_tolerance_ms > c.deadline_ms / 2 {
+            return Err(Invalid::new(
+                "command.jitter_tolerance_ms",
+                format!(
+                    "must be at most half of command.deadline_ms ({}), got {}",
+                    c.deadline_ms, c.jitter_tolerance_ms
+                ),
+            ));
         }
         positive("command.v_max_mps", c.v_max_mps)?;
         positive("command.omega_max_radps", c.omega_max_radps)?;
@@ -250,7 +277,9 @@ impl Watchdog {
             return;
         }
         self.command = Some((cmd.header.stamp_ns, cmd.valid_until_ns, status));
-        let fresh = cmd.valid_until_ns > now_ns && now_ns.saturating_sub(cmd.header.stamp_ns) <= c.deadline_ms * MS;
+        let tol = c.jitter_tolerance_ms * MS;
+        let fresh =
+            cmd.valid_until_ns + tol > now_ns && now_ns.saturating_sub(cmd.header.stamp_ns) <= c.late_limit_ns();
         match status {
             _ if !fresh => self.disturb(StopReason::CommandExpired),
             SolverStatus::Solved | SolverStatus::Acceptable | SolverStatus::GoalReached => {
@@ -296,10 +325,10 @@ impl Watchdog {
         match self.command {
             None => return Some(StopReason::Startup),
             Some((stamp, valid_until, status)) => {
-                if now_ns.saturating_sub(stamp) > c.deadline_ms * MS {
+                if now_ns.saturating_sub(stamp) > c.late_limit_ns() {
                     return Some(StopReason::CommandDeadline);
                 }
-                if now_ns >= valid_until {
+                if now_ns >= valid_until + c.jitter_tolerance_ms * MS {
                     return Some(StopReason::CommandExpired);
                 }
                 match status {
@@ -488,10 +517,28 @@ mod tests {
     fn silence_alone_stops_through_the_age_check() {
         let mut w = Watchdog::new(WatchdogConfig::default(), T0);
         let t = feed(&mut w, T0, T0 + MS * 1000);
-        // The last command was at t - 100 ms; 101 ms later its age exceeds the deadline.
+        // The last command was at t - 100 ms, valid until t: a few ms late is scheduling
+        // jitter (the base holds zero meanwhile), more than the tolerance a stop.
         assert_eq!(w.evaluate(t - 100 * MS + 99 * MS), None);
-        let tr = w.evaluate(t);
-        assert!(matches!(tr, Some(Transition::Stopped { .. })), "{tr:?}");
+        let inputs_at = |w: &mut Watchdog, t: u64| {
+            w.on_estimate(&state(t, 0));
+            for s in [WatchedInput::Imu, WatchedInput::Lidar, WatchedInput::Radar] {
+                w.on_sensor(s, t);
+            }
+        };
+        inputs_at(&mut w, t + 9 * MS);
+        assert_eq!(w.evaluate(t + 9 * MS), None, "9 ms late is within the jitter tolerance");
+        inputs_at(&mut w, t + 11 * MS);
+        let tr = w.evaluate(t + 11 * MS);
+        assert!(matches!(tr, Some(Transition::Stopped { reason: StopReason::CommandDeadline, .. })), "{tr:?}");
+        // A command 105 ms after the one before it keeps the robot running.
+        let mut w = Watchdog::new(WatchdogConfig::default(), T0);
+        let t = feed(&mut w, T0, T0 + MS * 1000);
+        let late = t - 100 * MS + 105 * MS;
+        inputs_at(&mut w, late);
+        w.on_command(&cmd(late, SolverStatus::Solved, 0.1), late + MS);
+        assert_eq!(w.evaluate(late + MS), None, "a 105 ms gap is not a stop");
+        assert_eq!(w.mode(), SafetyMode::Run);
     }
 
     #[test]

@@ -44,7 +44,7 @@ fn ms(ns: u64) -> f64 {
 }
 
 fn run(rt: &mut Runtime, cfg: WatchdogConfig) -> Result<Exit, IpcError> {
-    let deadline = Duration::from_millis(cfg.command.deadline_ms);
+    let deadline = Duration::from_nanos(cfg.command.late_limit_ns());
     let tick_period = Duration::from_millis(cfg.publish_period_ms);
     let watched = cfg.processes.watch.clone();
     let commands = rt.ipc().subscriber::<ControlCommand>()?;

@@ -129,7 +129,11 @@ fn publish<M: Message + Synth>(
     let ws = rt.ipc().waitset()?;
     // Tick often enough for both paces; send when the current period has elapsed, so a
     // stand-in resumed after SIGSTOP sends one message, not a burst of missed ticks.
-    let tick = ws.attach_interval(pace.period.min(pace.slow_period) / 4).map_err(attach_err)?;
+    // A stand-in that turns late ticks every millisecond: its late period is then kept to
+    // about a millisecond, not rounded to a quarter period.
+    let granularity =
+        if pace.slow_after < u64::MAX { Duration::from_millis(1) } else { pace.period.min(pace.slow_period) / 4 };
+    let tick = ws.attach_interval(granularity).map_err(attach_err)?;
     rt.ready();
     let mut last_sent: Option<std::time::Instant> = None;
     let mut i = 0u64;
