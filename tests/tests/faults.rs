@@ -36,7 +36,8 @@ fn left_behind(domain: &str) -> Vec<std::path::PathBuf> {
 
 /// A debug stack misses deadlines and stops often, so the LiDAR unplug (the simulator's,
 /// on its own schedule) may come while the robot already stands: then it is reported
-/// untested, never counted as survived. The kill, the stop and the stress wait for motion.
+/// untested, never counted as survived, and fired again alone in a retry run that must
+/// test it for `ok`. The kill, the stop and the stress wait for motion.
 #[test]
 fn a_short_fault_run_survives_and_leaves_nothing_behind() {
     let _s = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -50,6 +51,7 @@ fn a_short_fault_run_survives_and_leaves_nothing_behind() {
     assert!(left_behind(run["ipc"]["domain"].as_str().unwrap()).is_empty(), "iceoryx2 files left: {run}");
     assert_eq!(code, Some(0), "{report}");
     assert_eq!(report["ok"], true);
+    assert_eq!(report["untested_after_retries"], serde_json::json!([]), "{report}");
     assert_eq!(run["lost"], serde_json::json!([]), "{run}");
     assert_eq!(run["collisions"], 0);
     assert_eq!(run["stale_motion"]["stale"], 0);

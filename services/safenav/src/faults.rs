@@ -584,7 +584,7 @@ pub fn markdown(results: &[RunResult], wall_s: f64) -> String {
     let lost: usize = all.iter().filter(|f| matches!(f.status, Status::Lost(_))).count()
         + results.iter().map(|r| r.lost.len()).sum::<usize>();
     s += &format!(
-        "{} faults in {} runs, {:.0} s: **{} survived**, {} untested, **{} lost**\n\n",
+        "{} faults in {} runs, {:.0} s: **{} survived**, {} untested (each fired again alone, up to {RETRIES} times), **{} lost**\n\n",
         all.len(),
         results.len(),
         wall_s,
@@ -741,6 +741,67 @@ pub fn to_json(results: &[RunResult], wall_s: f64, ok: bool) -> Value {
     })
 }
 
+/// Times an untested fault is fired again, alone in a run of its own.
+pub const RETRIES: usize = 2;
+
+/// What every run of the matrix shares.
+struct MatrixRun<'a> {
+    args: &'a FaultsArgs,
+    out: &'a Path,
+    quiet: bool,
+    shutdown: &'a Shutdown,
+}
+
+impl MatrixRun<'_> {
+    /// Runs `planned` in `domain` and evaluates it; `Err(code)`: the run ended without a
+    /// report (interrupted), with its exit code.
+    fn run_one(
+        &self,
+        planned: &PlannedRun,
+        domain: &str,
+        label: &str,
+    ) -> Result<Result<RunResult, i32>, Box<dyn std::error::Error>> {
+        let scenario = match &self.args.scenario {
+            Some(s) => s.clone(),
+            None => {
+                let path = self.out.join(format!("laps-{}.toml", planned.name));
+                std::fs::write(&path, laps_scenario(planned.duration_s))?;
+                path.to_string_lossy().into_owned()
+            }
+        };
+        let run_out = self.out.join(&planned.name);
+        let run_args = crate::run::RunArgs {
+            scenario,
+            out: Some(run_out.clone()),
+            headless: self.quiet,
+            json: false,
+            timeout: Some(planned.duration_s),
+            fast: false,
+            inject: planned.faults.clone(),
+            consistency_runs: 0,
+            domain: Some(domain.to_string()),
+        };
+        let done = crate::run::execute(&run_args, self.shutdown)?;
+        let (Some(report), Some(rec)) = (done.report, done.record) else {
+            return Ok(Err(done.code));
+        };
+        let r = evaluate(planned, &report, &rec, &run_out, self.args.soak_window);
+        tracing::info!(run = %r.name, survived = r.faults.iter().filter(|f| f.status.survived()).count(),
+                       faults = r.faults.len(), lost = ?r.lost, "run done");
+        if !self.quiet {
+            let lost = r.faults.iter().filter(|f| matches!(f.status, Status::Lost(_))).count();
+            eprintln!(
+                "{label} {}: {}/{} survived, {lost} lost{}",
+                r.name,
+                r.faults.iter().filter(|f| f.status.survived()).count(),
+                r.faults.len(),
+                if r.lost.is_empty() { String::new() } else { format!("; run: {}", r.lost.join("; ")) }
+            );
+        }
+        Ok(Ok(r))
+    }
+}
+
 pub fn run(args: &FaultsArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::error::Error>> {
     let config = PlanConfig {
         long: args.long,
@@ -776,23 +837,15 @@ pub fn run(args: &FaultsArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::e
     );
     let started = std::time::Instant::now();
     let mut results = Vec::new();
+    let ctx = MatrixRun { args, out: &out, quiet, shutdown };
     for (k, planned) in runs.iter().enumerate() {
         if shutdown.requested().is_some() {
             break;
         }
-        let scenario = match &args.scenario {
-            Some(s) => s.clone(),
-            None => {
-                let path = out.join(format!("laps-{}.toml", planned.name));
-                std::fs::write(&path, laps_scenario(planned.duration_s))?;
-                path.to_string_lossy().into_owned()
-            }
-        };
+        let label = format!("[{}/{}]", k + 1, runs.len());
         if !quiet {
             eprintln!(
-                "[{}/{}] {}: {} faults, {:.0} s (matrix {:.0} s in all, {:.0} s gone)",
-                k + 1,
-                runs.len(),
+                "{label} {}: {} faults, {:.0} s (matrix {:.0} s in all, {:.0} s gone)",
                 planned.name,
                 planned.faults.len(),
                 planned.duration_s,
@@ -800,46 +853,58 @@ pub fn run(args: &FaultsArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::e
                 started.elapsed().as_secs_f64()
             );
         }
-        let run_out = out.join(&planned.name);
-        let run_args = crate::run::RunArgs {
-            scenario,
-            out: Some(run_out.clone()),
-            headless: quiet,
-            json: false,
-            timeout: Some(planned.duration_s),
-            fast: false,
-            inject: planned.faults.clone(),
-            consistency_runs: 0,
-            domain: Some(format!("flt{}r{k}", std::process::id())),
-        };
-        let done = crate::run::execute(&run_args, shutdown)?;
-        let (Some(report), Some(rec)) = (done.report, done.record) else {
-            return Ok(done.code);
-        };
-        let r = evaluate(planned, &report, &rec, &run_out, args.soak_window);
-        tracing::info!(run = %r.name, survived = r.faults.iter().filter(|f| f.status.survived()).count(),
-                       faults = r.faults.len(), lost = ?r.lost, "run done");
-        if !quiet {
-            let lost = r.faults.iter().filter(|f| matches!(f.status, Status::Lost(_))).count();
-            eprintln!(
-                "[{}/{}] {}: {}/{} survived, {lost} lost{}",
-                k + 1,
-                runs.len(),
-                r.name,
-                r.faults.iter().filter(|f| f.status.survived()).count(),
-                r.faults.len(),
-                if r.lost.is_empty() { String::new() } else { format!("; run: {}", r.lost.join("; ")) }
-            );
+        match ctx.run_one(planned, &format!("flt{}r{k}", std::process::id()), &label)? {
+            Ok(r) => results.push(r),
+            Err(code) => return Ok(code),
         }
-        results.push(r);
     }
+    // A fault that found the robot standing (or never came) proved nothing: it is fired
+    // again, alone, in a run of its own, up to RETRIES times, until one attempt tests it.
+    let mut untested: Vec<(Injection, bool)> = Vec::new();
+    for (r, planned) in results.iter().zip(&runs) {
+        for (f, inj) in r.faults.iter().zip(&planned.faults) {
+            if matches!(f.status, Status::Untested(_)) {
+                untested.push((inj.clone(), false));
+            }
+        }
+    }
+    for (n, (inj, tested)) in untested.iter_mut().enumerate() {
+        for attempt in 1..=RETRIES {
+            if shutdown.requested().is_some() {
+                break;
+            }
+            let name = format!("retry{}-{}-{}", attempt, inj.kind, inj.target);
+            let planned = spaced(&name, &[(inj.kind.clone(), inj.target.clone(), inj.duration_s)], args.spacing);
+            let label = format!("[retry {attempt}/{RETRIES}]");
+            if !quiet {
+                eprintln!("{label} {}: untested before, fired again alone", inj.name());
+            }
+            let r = match ctx.run_one(&planned, &format!("flt{}x{n}a{attempt}", std::process::id()), &label)? {
+                Ok(r) => r,
+                Err(code) => return Ok(code),
+            };
+            *tested = r.faults.iter().all(|f| !matches!(f.status, Status::Untested(_)));
+            results.push(r);
+            if *tested {
+                break;
+            }
+        }
+    }
+    let never_tested: Vec<String> = untested.iter().filter(|(_, t)| !t).map(|(i, _)| i.name()).collect();
     let wall_s = started.elapsed().as_secs_f64();
-    let interrupted = results.len() < runs.len();
+    let interrupted = results.len() < runs.len() || shutdown.requested().is_some();
     let any_lost =
         results.iter().any(|r| !r.lost.is_empty() || r.faults.iter().any(|f| matches!(f.status, Status::Lost(_))));
-    let ok = !any_lost && !interrupted;
-    let md = markdown(&results, wall_s);
-    let js = to_json(&results, wall_s, ok);
+    if !never_tested.is_empty() {
+        tracing::warn!(faults = ?never_tested, "untested after {RETRIES} retries");
+    }
+    let ok = !any_lost && !interrupted && never_tested.is_empty();
+    let mut md = markdown(&results, wall_s);
+    if !never_tested.is_empty() {
+        md += &format!("\n**Untested after {RETRIES} retries: {}** (not ok)\n", never_tested.join(", "));
+    }
+    let mut js = to_json(&results, wall_s, ok);
+    js["untested_after_retries"] = json!(never_tested);
     std::fs::write(out.join("faults.md"), &md)?;
     std::fs::write(out.join("faults.json"), serde_json::to_string_pretty(&js)?)?;
     if args.json {
