@@ -185,14 +185,23 @@ pub fn outcome(inj: &Injection, fault_ns: u64, end_ns: u64, rec: &Record) -> Val
     let zero = |a: &&ipc_types::AppliedMotion| a.v_mps == 0.0 && a.omega_radps == 0.0;
     let stop_ns = rec.applied.iter().filter(|a| a.header.stamp_ns >= fault_ns).find(zero).map(|a| a.header.stamp_ns);
     let stopped = stop_ns.map(ms);
-    let wheels = rec
+    let wheels_ns = rec
         .truth
         .iter()
         .find(|t| t.header.stamp_ns >= fault_ns && t.speed_mps.abs() < 0.01 && t.yaw_rate_radps.abs() < 0.01)
-        .map(|t| ms(t.header.stamp_ns));
+        .map(|t| t.header.stamp_ns);
+    let wheels = wheels_ns.map(ms);
     // Moving again: after the fault is over and after the stop (a kill is over at once,
-    // and the base may still apply the last command for the instant until the stop).
-    let from = end_ns.max(stop_ns.unwrap_or(end_ns));
+    // and the base may still apply the last command for the instant until the stop). A hung
+    // base applies nothing, zero included: its stop is the wheels standing (the motor
+    // controller's timeout), and once continued it may drive on at once; the next zero it
+    // applies belongs to whatever comes later.
+    let own_stop = match (inj.target.as_str(), stop_ns, wheels_ns) {
+        ("base", Some(a), Some(w)) => Some(a.min(w)),
+        ("base", a, w) => a.or(w),
+        (_, a, _) => a,
+    };
+    let from = end_ns.max(own_stop.unwrap_or(end_ns));
     let resumed = rec.applied.iter().find(|a| a.header.stamp_ns > from && !zero(a)).map(|a| ms(a.header.stamp_ns));
     let moving_before = rec
         .applied
@@ -284,5 +293,35 @@ mod tests {
         // Nothing after the end of the record: nulls, not zeros.
         let late = outcome(&inj, 2_000 * ms, 2_100 * ms, &rec);
         assert!(late["detected_after_ms"].is_null() && late["resumed_after_ms"].is_null());
+    }
+
+    /// A hung base applies nothing, not even zero, and once continued drives on at once;
+    /// its stop is the wheels standing, and moving again counts from there, not from some
+    /// later fault's zero.
+    #[test]
+    fn a_hung_base_resumes_from_its_wheels_standing() {
+        let ms = 1_000_000u64;
+        let mut rec = Record::default();
+        for k in 0..100u64 {
+            let t = k * 10 * ms;
+            // Hung from 200 to 300 ms (nothing applied), moving again at once; a later
+            // fault's zero at 700 ms.
+            if !(20..30).contains(&k) {
+                let v = if k == 70 { 0.0 } else { 0.1 };
+                let mut a = AppliedMotion { v_mps: v, ..AppliedMotion::default() };
+                a.header.stamp_ns = t;
+                rec.applied.push(a);
+            }
+            // The motor controller's timeout: standing from 250 ms to 310 ms.
+            let standing = (25..31).contains(&k);
+            let mut g = GroundTruth { speed_mps: if standing { 0.0 } else { 0.1 }, ..GroundTruth::default() };
+            g.header.stamp_ns = t;
+            rec.truth.push(g);
+        }
+        let inj: Injection = "stop:base@2+0.1".parse().unwrap();
+        let v = outcome(&inj, 200 * ms, 300 * ms, &rec);
+        assert_eq!(v["wheels_stopped_after_ms"], 50.0);
+        assert_eq!(v["stopped_after_ms"], 500.0, "the first zero applied is the later one");
+        assert_eq!(v["resumed_after_ms"], 110.0, "moving from the end of the hang: {v}");
     }
 }
