@@ -10,6 +10,14 @@
 //! pointer into shared memory); "validated" adds `Validate::validate`, what every safenav
 //! consumer runs. The socket figure includes the copy through the kernel and no validation.
 //!
+//! Three transports: iceoryx2 as every safenav service uses it (`ipc::Service`: the
+//! listener's unix datagram socket in a WaitSet, beside the service's timers and signals),
+//! iceoryx2 with its other cross-process event, a POSIX semaphore in shared memory (a
+//! service variant; it has no file descriptor, so it cannot join a WaitSet and the
+//! receiver blocks on that one listener), and the Unix stream socket. A receiver that was
+//! not scheduled for a whole buffer (4 samples) loses the oldest (safe overflow): losses are
+//! counted and printed, never waited for.
+//!
 //! Two receiver modes, side by side:
 //! - **sleeping** (what safenav's services do): the receiver blocks until woken. On a VM the
 //!   figure is dominated by waking an idle vCPU (HLT exit and IPI through the hypervisor),
@@ -58,7 +66,7 @@ fn main() {
         rows.push((mode, measure::<LidarScan>(mode, samples)));
     }
     println!();
-    for (mode, (name, iox, _, uds)) in &rows {
+    for (mode, (name, iox, _, uds, _)) in &rows {
         println!(
             "{:<9} {name:<6} socket/iceoryx2: p50 {:.2}x, p99 {:.2}x",
             mode.name(),
@@ -67,8 +75,8 @@ fn main() {
         );
     }
     for (mode, pair) in [(Mode::Sleeping, &rows[0..2]), (Mode::Spinning, &rows[2..4])] {
-        let (_, (_, imu, _, _)) = &pair[0];
-        let (_, (_, lidar, _, lidar_uds)) = &pair[1];
+        let (_, (_, imu, _, imu_uds, imu_sem)) = &pair[0];
+        let (_, (_, lidar, _, lidar_uds, lidar_sem)) = &pair[1];
         println!(
             "goals, {} receiver: iceoryx2 p50 ≤ 10 µs {} (imu {:.1}, lidar {:.1}); p99 ≤ 50 µs {} (imu {:.1}, lidar {:.1}); lidar faster than socket {} (p50 {:.1} vs {:.1})",
             mode.name(),
@@ -80,6 +88,17 @@ fn main() {
             lidar.p99,
             yes(lidar.p50 < lidar_uds.p50),
             lidar.p50,
+            lidar_uds.p50
+        );
+        println!(
+            "          semaphore event (no WaitSet): p50 ≤ 15 µs {} (imu {:.1}, lidar {:.1}); not slower than the socket {} (imu {:.1} vs {:.1}, lidar {:.1} vs {:.1})",
+            yes(imu_sem.p50 <= 15.0 && lidar_sem.p50 <= 15.0),
+            imu_sem.p50,
+            lidar_sem.p50,
+            yes(imu_sem.p50 <= imu_uds.p50 && lidar_sem.p50 <= lidar_uds.p50),
+            imu_sem.p50,
+            imu_uds.p50,
+            lidar_sem.p50,
             lidar_uds.p50
         );
     }
@@ -108,14 +127,19 @@ fn print_row(mode: Mode, name: &str, size: usize, transport: &str, s: &Summary) 
     println!("{:<9} {name:<7} {size:>7}  {transport:<28} {:>8.1} {:>8.1} {:>8.1}", mode.name(), s.p50, s.p99, s.max);
 }
 
-fn measure<M: Message + Synth>(mode: Mode, samples: usize) -> (&'static str, Summary, Summary, Summary) {
+/// (name, iceoryx2 received, received + validated, unix socket, iceoryx2 semaphore event)
+type Measured = (&'static str, Summary, Summary, Summary, Summary);
+
+fn measure<M: Message + Synth>(mode: Mode, samples: usize) -> Measured {
     let size = core::mem::size_of::<M>();
     let (received, validated) = iceoryx::<M>(mode, samples);
     print_row(mode, M::SHORT, size, "iceoryx2 received", &received);
     print_row(mode, M::SHORT, size, "iceoryx2 received+validated", &validated);
+    let sem = sem::measure::<M>(mode, samples);
+    print_row(mode, M::SHORT, size, "iceoryx2 semaphore event", &sem);
     let uds = socket::<M>(mode, samples);
     print_row(mode, M::SHORT, size, "unix socket (stream)", &uds);
-    (M::SHORT, received, validated, uds)
+    (M::SHORT, received, validated, uds, sem)
 }
 
 fn spawn_child(role: String, domain: &str) -> std::process::Child {
@@ -128,14 +152,17 @@ fn spawn_child(role: String, domain: &str) -> std::process::Child {
         .expect("spawn receiver")
 }
 
-/// The child's summary line: "p50 p99 max count" for each measured column.
-fn read_summaries(child: std::process::Child, columns: usize) -> Vec<Summary> {
+/// The child's measured columns (one line of latencies each) and, on the line after them,
+/// how many messages it lost (0 for a stream socket, which loses none).
+fn read_summaries(child: std::process::Child, columns: usize) -> (Vec<Summary>, usize) {
     let out = child.wait_with_output().expect("receiver output");
-    assert!(out.status.success(), "receiver failed");
+    assert!(out.status.success(), "receiver failed: {}", out.status);
     let text = String::from_utf8_lossy(&out.stdout);
+    let lines: Vec<&str> = text.lines().collect();
     let values: Vec<Vec<f64>> =
-        text.lines().take(columns).map(|l| l.split(',').filter_map(|v| v.parse().ok()).collect()).collect();
-    values.into_iter().map(|mut v| Summary::of(&mut v).expect("receiver measured nothing")).collect()
+        lines.iter().take(columns).map(|l| l.split(',').filter_map(|v| v.parse().ok()).collect()).collect();
+    let lost = lines.get(columns).and_then(|l| l.trim().parse().ok()).unwrap_or(0);
+    (values.into_iter().map(|mut v| Summary::of(&mut v).expect("receiver measured nothing")).collect(), lost)
 }
 
 fn iceoryx<M: Message + Synth>(mode: Mode, samples: usize) -> (Summary, Summary) {
@@ -161,8 +188,15 @@ fn iceoryx<M: Message + Synth>(mode: Mode, samples: usize) -> (Summary, Summary)
         publisher.publish(&msg).unwrap();
         wait_until(mode, next);
     }
-    let s = read_summaries(child, 2);
+    let (s, lost) = read_summaries(child, 2);
+    report_lost("iceoryx2 (WaitSet, unix datagram event)", lost, samples + WARMUP);
     (s[0], s[1])
+}
+
+fn report_lost(what: &str, lost: usize, sent: usize) {
+    if lost > 0 {
+        println!("          {what}: {lost} of {sent} lost (receiver not scheduled for a whole buffer: safe overflow)");
+    }
 }
 
 fn socket<M: Message + Synth>(mode: Mode, samples: usize) -> Summary {
@@ -183,7 +217,7 @@ fn socket<M: Message + Synth>(mode: Mode, samples: usize) -> Summary {
         stream.write_all(as_bytes(&msg)).unwrap();
         wait_until(mode, next);
     }
-    let s = read_summaries(child, 1);
+    let (s, _) = read_summaries(child, 1);
     let _ = std::fs::remove_file(&dir);
     s[0]
 }
@@ -215,6 +249,8 @@ fn child(role: &str) {
     match (parts[0], parts[1]) {
         ("iox", "imu") => iox_receiver::<ImuSample>(n, spin),
         ("iox", "lidar") => iox_receiver::<LidarScan>(n, spin),
+        ("sem", "imu") => sem::receiver::<ImuSample>(n, spin, parts[4]),
+        ("sem", "lidar") => sem::receiver::<LidarScan>(n, spin, parts[4]),
         ("uds", "imu") => uds_receiver::<ImuSample>(n, spin, parts[4]),
         ("uds", "lidar") => uds_receiver::<LidarScan>(n, spin, parts[4]),
         _ => panic!("unknown role {role}"),
@@ -236,9 +272,10 @@ fn iox_receiver<M: Message>(n: usize, spin: bool) {
     let guard = ws.attach_deadline(&listener, Duration::from_secs(10)).unwrap();
     let mut received = Vec::with_capacity(n);
     let mut validated = Vec::with_capacity(n);
-    let take = |received: &mut Vec<f64>, validated: &mut Vec<f64>| {
+    let take = |received: &mut Vec<f64>, validated: &mut Vec<f64>, last_seq: &mut u64| {
         while let Ok(Some(sample)) = subscriber.receive() {
             let stamp = Message::header(&*sample).stamp_ns;
+            *last_seq = (*last_seq).max(Message::header(&*sample).seq);
             let t_received = now_ns();
             let ok = sample.validate().is_ok();
             let t_validated = now_ns();
@@ -247,28 +284,33 @@ fn iox_receiver<M: Message>(n: usize, spin: bool) {
             validated.push((t_validated - stamp) as f64 / 1e3);
         }
     };
+    // Until the sender's last message (its seq is n) or 20 s: with safe overflow a receiver
+    // that was not scheduled for 4 periods (the buffer) loses the oldest, which is counted,
+    // not waited for.
     let start = Instant::now();
-    while received.len() < n {
+    let mut last_seq = 0u64;
+    while last_seq < n as u64 && start.elapsed() < Duration::from_secs(20) {
         if spin {
             let _ = listener.try_wait(|_| {});
-            take(&mut received, &mut validated);
-            assert!(start.elapsed() < Duration::from_secs(60), "sender went quiet");
+            take(&mut received, &mut validated, &mut last_seq);
             continue;
         }
-        let mut timed_out = false;
         ws.wait_and_process_once(|id| {
             if id.has_missed_deadline(&guard) {
-                timed_out = true;
+                return CallbackProgression::Stop;
             }
             let _ = listener.try_wait(|_| {});
-            take(&mut received, &mut validated);
+            take(&mut received, &mut validated, &mut last_seq);
             CallbackProgression::Continue
         })
         .unwrap();
-        assert!(!timed_out, "sender went quiet after {} samples", received.len());
+        if start.elapsed() > Duration::from_secs(20) {
+            break;
+        }
     }
     print_column(&received);
     print_column(&validated);
+    println!("{}", n.saturating_sub(received.len()));
 }
 
 fn uds_receiver<M: Message>(n: usize, spin: bool, path: &str) {
@@ -292,4 +334,121 @@ fn uds_receiver<M: Message>(n: usize, spin: bool, path: &str) {
         lat.push((t - stamp) as f64 / 1e3);
     }
     print_column(&lat);
+}
+
+/// iceoryx2's other cross-process event: a POSIX semaphore in shared memory
+/// (`SemaphoreShmCountingBitSet`) instead of the default unix datagram socket. It has no file
+/// descriptor, so it cannot be attached to a WaitSet (which every safenav service sleeps
+/// in, beside its timers and signals): the receiver blocks in `Listener::timed_wait` on this
+/// one topic alone. A service variant identical to `ipc::Service` but for its `Event`.
+mod sem {
+    use super::*;
+    use iceoryx2_bb_elementary_traits::testing::abandonable::Abandonable;
+    use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
+    use iceoryx2_cal::shm_allocator::bump_allocator::BumpAllocator;
+    use iceoryx2_cal::shm_allocator::pool_allocator::PoolAllocator;
+    use iceoryx2_cal::*;
+
+    #[derive(Debug, Clone)]
+    pub struct SemService {}
+
+    impl iceoryx2::service::Service for SemService {
+        type StaticStorage = static_storage::recommended::Ipc;
+        type ConfigSerializer = serialize::recommended::Recommended;
+        type PersistentDynamicStorage<T: core::fmt::Debug + Send + Sync + ZeroCopySend + 'static> =
+            dynamic_storage::recommended::PersistentIpc<T>;
+        type Bag = bag::recommended::Recommended;
+        type DynamicStorage<T: core::fmt::Debug + Send + Sync + ZeroCopySend + 'static> =
+            dynamic_storage::recommended::Ipc<T>;
+        type ServiceNameHasher = hash::recommended::Recommended;
+        type SharedMemory = shared_memory::recommended::Ipc<PoolAllocator>;
+        type ResizableSharedMemory = resizable_shared_memory::recommended::Ipc<PoolAllocator>;
+        type Connection = zero_copy_connection::recommended::Ipc;
+        type Event = event::SemaphoreShmCountingBitSet;
+        type Monitoring = monitoring::recommended::Ipc;
+        type Reactor = reactor::recommended::Ipc;
+        type ArcThreadSafetyPolicy<T: Send + core::fmt::Debug + Abandonable> =
+            arc_sync_policy::single_threaded::SingleThreaded<T>;
+        type BlackboardMgmt<KeyType: Send + Sync + core::fmt::Debug + ZeroCopySend + 'static> =
+            dynamic_storage::recommended::Ipc<KeyType>;
+        type BlackboardPayload = shared_memory::recommended::Ipc<BumpAllocator>;
+        type UniqueId = iceoryx2::unique_id_generator::unique_system_id::UniqueSystemId;
+    }
+
+    impl iceoryx2::service::internal::ServiceInternal<SemService> for SemService {}
+
+    type Ports<M> = (
+        Node<SemService>,
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<SemService, M, ()>,
+        iceoryx2::service::port_factory::event::PortFactory<SemService>,
+    );
+
+    fn open<M: Message>(name: &str) -> Ports<M> {
+        let node = NodeBuilder::new().create::<SemService>().expect("semaphore-event node");
+        let service: ServiceName = name.try_into().expect("service name");
+        let pubsub = node
+            .service_builder(&service)
+            .publish_subscribe::<M>()
+            .subscriber_max_buffer_size(M::QOS.buffer)
+            .history_size(0)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .expect("pubsub service");
+        let events = node.service_builder(&service).event().open_or_create().expect("event service");
+        (node, pubsub, events)
+    }
+
+    pub fn measure<M: Message + Synth>(mode: Mode, samples: usize) -> Summary {
+        let name = format!("safenav_bench/sem/{}/{}/{}", std::process::id(), M::SHORT, mode.name());
+        let (_node, pubsub, events) = open::<M>(&name);
+        let publisher = pubsub.publisher_builder().create().expect("publisher");
+        let notifier = events.notifier_builder().create().expect("notifier");
+        let child = spawn_child(format!("sem:{}:{}:{}:{name}", M::SHORT, samples + WARMUP, mode.name()), "unused");
+        use iceoryx2::service::port_factory::PortFactory;
+        let start = Instant::now();
+        while pubsub.dynamic_config().number_of_subscribers() == 0 || events.dynamic_config().number_of_listeners() == 0
+        {
+            assert!(start.elapsed() < Duration::from_secs(10), "receiver did not connect");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        std::thread::sleep(Duration::from_millis(100));
+        let mut msg = M::synth(1);
+        let mut next = Instant::now();
+        for i in 0..samples + WARMUP {
+            next += PERIOD;
+            let h = msg.header_mut();
+            h.seq = i as u64 + 1;
+            h.stamp_ns = now_ns();
+            h.source_stamp_ns = h.stamp_ns;
+            publisher.send_copy(msg).expect("send");
+            notifier.notify().expect("notify");
+            wait_until(mode, next);
+        }
+        let (s, lost) = read_summaries(child, 1);
+        report_lost("iceoryx2 semaphore event", lost, samples + WARMUP);
+        s[0]
+    }
+
+    pub fn receiver<M: Message>(n: usize, spin: bool, name: &str) {
+        let (_node, pubsub, events) = open::<M>(name);
+        let subscriber = pubsub.subscriber_builder().create().expect("subscriber");
+        let listener = events.listener_builder().create().expect("listener");
+        let mut lat = Vec::with_capacity(n);
+        let (start, mut last_seq) = (Instant::now(), 0u64);
+        while last_seq < n as u64 && start.elapsed() < Duration::from_secs(20) {
+            if spin {
+                let _ = listener.try_wait(|_| {});
+            } else {
+                listener.timed_wait(|_| {}, Duration::from_secs(1)).expect("listener wait");
+            }
+            while let Ok(Some(sample)) = subscriber.receive() {
+                let t = now_ns();
+                let h = Message::header(&*sample);
+                last_seq = last_seq.max(h.seq);
+                lat.push((t - h.stamp_ns) as f64 / 1e3);
+            }
+        }
+        print_column(&lat);
+        println!("{}", n.saturating_sub(lat.len()));
+    }
 }
