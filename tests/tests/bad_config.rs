@@ -38,6 +38,14 @@ fn expect_refused(d: &TestDomain, binary: &str, args: &[&str], file: &Path, key:
     assert!(left.is_empty(), "{what}: a refused start created iceoryx2 files: {left:?}");
 }
 
+fn fifo(d: &TestDomain, name: &str) -> PathBuf {
+    let path = d.dir().join(name);
+    let c = std::ffi::CString::new(path.to_str().unwrap()).unwrap();
+    // SAFETY: mkfifo(3) on a path in the test's own directory.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0, "mkfifo {}", path.display());
+    path
+}
+
 fn write(d: &TestDomain, name: &str, text: &str) -> PathBuf {
     let path = d.dir().join(name);
     std::fs::write(&path, text).unwrap();
@@ -55,6 +63,11 @@ fn every_service_refuses_a_broken_config() {
             (write(&d, &format!("{svc}-type.toml"), &with_value(&text, &key, "\"oops\"")), key.clone()),
             (write(&d, &format!("{svc}-unknown.toml"), &format!("{text}\nbogus_key = 1\n")), "bogus_key".to_owned()),
             (d.dir().join(format!("{svc}-missing.toml")), "cannot read".to_owned()),
+            // Issue 19: a FIFO blocked the start until a writer came, /dev/zero read until
+            // memory ran out, a 100 MB file took 8.7 GB.
+            (fifo(&d, &format!("{svc}-fifo.toml")), "not a regular file".to_owned()),
+            (PathBuf::from("/dev/zero"), "not a regular file".to_owned()),
+            (write(&d, &format!("{svc}-huge.toml"), &"# padding\n".repeat(120_000)), "limit".to_owned()),
         ];
         for (file, key) in broken {
             let mut args = vec!["--config", file.to_str().unwrap()];

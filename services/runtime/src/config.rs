@@ -44,8 +44,34 @@ pub fn load<T: Config>(path: Option<&Path>) -> Result<T, ConfigError> {
         let value = T::default();
         return check(value, Path::new("<defaults>"));
     };
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { file: path.to_owned(), source })?;
+    let text =
+        read_capped(path, MAX_CONFIG_BYTES).map_err(|source| ConfigError::Read { file: path.to_owned(), source })?;
     parse(&text, path)
+}
+
+/// The largest config or scenario file read (1 MiB; the shipped ones are under 10 KiB).
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
+/// Reads a text file of at most `max_bytes`. Anything but a regular file (a FIFO, which
+/// would block until a writer came; `/dev/zero`, which never ends; a directory) is refused
+/// before it is opened, and a longer file is refused instead of read into memory.
+pub fn read_capped(path: &Path, max_bytes: u64) -> std::io::Result<String> {
+    use std::io::{Error, ErrorKind, Read};
+    let meta = std::fs::metadata(path)?;
+    if !meta.is_file() {
+        let kind = if meta.is_dir() { "a directory" } else { "not a regular file (a FIFO, socket or device)" };
+        return Err(Error::new(ErrorKind::InvalidInput, format!("{kind}: refused")));
+    }
+    let too_long = || Error::new(ErrorKind::InvalidData, format!("longer than the {max_bytes}-byte limit: refused"));
+    if meta.len() > max_bytes {
+        return Err(too_long());
+    }
+    let mut text = String::new();
+    std::fs::File::open(path)?.take(max_bytes + 1).read_to_string(&mut text)?;
+    if text.len() as u64 > max_bytes {
+        return Err(too_long());
+    }
+    Ok(text)
 }
 
 /// Parses `text` (whose origin, for messages, is `file`) and validates it.
@@ -162,6 +188,27 @@ mod tests {
 
     #[test]
     fn missing_file_names_file() {
+        // A FIFO (would block until a writer), a device that never ends, a directory and
+        // an over-long file are refused at once, named.
+        let dir = std::env::temp_dir().join(format!("safenav-cfg-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let fifo = dir.join("fifo.toml");
+        let _ = std::fs::remove_file(&fifo);
+        let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+        // SAFETY: mkfifo(3) on a path of our own temp dir.
+        assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+        let big = dir.join("big.toml");
+        std::fs::write(&big, "# x\n".repeat((MAX_CONFIG_BYTES / 4 + 1) as usize)).unwrap();
+        for (p, says) in [
+            (fifo.as_path(), "not a regular file"),
+            (Path::new("/dev/zero"), "not a regular file"),
+            (dir.as_path(), "a directory"),
+            (big.as_path(), "limit"),
+        ] {
+            let e = load::<Cfg>(Some(p)).unwrap_err().to_string();
+            assert!(e.contains(says) && e.contains(p.to_str().unwrap()), "{e}");
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
         let e = load::<Cfg>(Some(Path::new("/nonexistent/safenav.toml"))).unwrap_err();
         assert!(e.to_string().starts_with("/nonexistent/safenav.toml: cannot read"), "{e}");
     }

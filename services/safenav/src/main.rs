@@ -203,7 +203,9 @@ fn run(cli: Cli) -> Result<i32, Box<dyn std::error::Error>> {
         Command::Consistency(args) => consistency::run(&args),
         Command::Coverage(args) => Ok(coverage::run(&args)),
         Command::Nmpc(NmpcCommand::Solve { instance, deployed, json }) => {
-            let text = match std::fs::read_to_string(&instance) {
+            // An instance holds at most MAX_TRACKS obstacles: a few KiB.
+            let text = match safenav_runtime::config::read_capped(&instance, safenav_runtime::config::MAX_CONFIG_BYTES)
+            {
                 Ok(t) => t,
                 Err(e) => {
                     eprintln!("safenav: {}: {e}", instance.display());
