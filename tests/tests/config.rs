@@ -202,7 +202,7 @@ fn negative_d_safe_names_file_and_key() {
 fn zero_v_max_names_file_and_key() {
     assert_eq!(
         nmpc_error("constraints.v_max_mps", "0.0"),
-        format!("{FILE}: key `constraints.v_max_mps`: must be > 0, got 0")
+        format!("{FILE}: key `constraints.v_max_mps`: must be in (0, 1] (the platform's envelope), got 0")
     );
 }
 

@@ -257,6 +257,19 @@ impl NmpcConfig {
     }
 }
 
+impl NmpcConfig {
+    /// The default config with no wall-clock limit on a solve, for tests of the controller's
+    /// logic: a loaded machine running a debug build must not decide them by cutting a solve
+    /// at 40 ms (release solves in a few ms; the live stack's deadlines are tested with real
+    /// processes). Not a valid deployed config (`solver.time_limit_ms` ≥ the period).
+    #[cfg(test)]
+    pub(crate) fn untimed() -> Self {
+        let mut cfg = Self::default();
+        cfg.solver.time_limit_ms = 60_000;
+        cfg
+    }
+}
+
 impl Config for NmpcConfig {
     fn validate(&self) -> Result<(), Invalid> {
         let l = &self.control_loop;
@@ -293,8 +306,16 @@ impl Config for NmpcConfig {
         non_negative("constraints.d_safe_m", k.d_safe_m)?;
         in_range("constraints.position_sigmas", k.position_sigmas, 0.0, 10.0)?;
         in_range("constraints.position_margin_max_m", k.position_margin_max_m, 0.0, 1.0)?;
-        positive("constraints.v_max_mps", k.v_max_mps)?;
-        positive("constraints.omega_max_radps", k.omega_max_radps)?;
+        safenav_runtime::config::motion_limit(
+            "constraints.v_max_mps",
+            k.v_max_mps,
+            safenav_runtime::config::SPEED_CEILING_MPS,
+        )?;
+        safenav_runtime::config::motion_limit(
+            "constraints.omega_max_radps",
+            k.omega_max_radps,
+            safenav_runtime::config::YAW_RATE_CEILING_RADPS,
+        )?;
         if c.potential == PotentialKind::Cutoff
             && !(c.potential_cutoff_m.is_finite() && c.potential_cutoff_m > k.d_safe_m)
         {

@@ -103,20 +103,40 @@ fn line_column(text: &str, offset: usize) -> (usize, usize) {
     (line, column)
 }
 
+/// A number as a message shows it: 1e300 in exponent form, not its 301 digits.
+pub fn show(v: f64) -> String {
+    if v != 0.0 && v.is_finite() && !(1e-4..1e6).contains(&v.abs()) { format!("{v:e}") } else { format!("{v}") }
+}
+
 /// Helpers for `Config::validate` implementations.
 pub fn positive(key: &str, v: f64) -> Result<(), Invalid> {
-    if v.is_finite() && v > 0.0 { Ok(()) } else { Err(Invalid::new(key, format!("must be > 0, got {v}"))) }
+    if v.is_finite() && v > 0.0 { Ok(()) } else { Err(Invalid::new(key, format!("must be > 0, got {}", show(v)))) }
 }
 
 pub fn non_negative(key: &str, v: f64) -> Result<(), Invalid> {
-    if v.is_finite() && v >= 0.0 { Ok(()) } else { Err(Invalid::new(key, format!("must be ≥ 0, got {v}"))) }
+    if v.is_finite() && v >= 0.0 { Ok(()) } else { Err(Invalid::new(key, format!("must be ≥ 0, got {}", show(v)))) }
+}
+
+/// No config may allow a faster motion than this (m/s): the platform's envelope (a 0.05 m
+/// wheel at about 200 rpm). A limit above it is a typo, not a tuning.
+pub const SPEED_CEILING_MPS: f64 = 1.0;
+/// Likewise for the yaw rate (rad/s): one turn a second.
+pub const YAW_RATE_CEILING_RADPS: f64 = std::f64::consts::TAU;
+
+/// A motion limit: finite, > 0 and at most `ceiling`.
+pub fn motion_limit(key: &str, v: f64, ceiling: f64) -> Result<(), Invalid> {
+    if v.is_finite() && v > 0.0 && v <= ceiling {
+        Ok(())
+    } else {
+        Err(Invalid::new(key, format!("must be in (0, {ceiling}] (the platform's envelope), got {}", show(v))))
+    }
 }
 
 pub fn in_range(key: &str, v: f64, min: f64, max: f64) -> Result<(), Invalid> {
     if v.is_finite() && (min..=max).contains(&v) {
         Ok(())
     } else {
-        Err(Invalid::new(key, format!("must be in [{min}, {max}], got {v}")))
+        Err(Invalid::new(key, format!("must be in [{min}, {max}], got {}", show(v))))
     }
 }
 

@@ -62,7 +62,7 @@ use ipc_types::{
     ControlCommand, SafetyMode, SafetyState, SolverStatus, StateEstimate, StopReason, WATCHED_INPUTS, WatchedInput,
     stale,
 };
-use safenav_runtime::config::{Config, Invalid, positive};
+use safenav_runtime::config::{Config, Invalid};
 use serde::Deserialize;
 
 const MS: u64 = 1_000_000;
@@ -181,8 +181,16 @@ impl Config for WatchdogConfig {
                 ),
             ));
         }
-        positive("command.v_max_mps", c.v_max_mps)?;
-        positive("command.omega_max_radps", c.omega_max_radps)?;
+        safenav_runtime::config::motion_limit(
+            "command.v_max_mps",
+            c.v_max_mps,
+            safenav_runtime::config::SPEED_CEILING_MPS,
+        )?;
+        safenav_runtime::config::motion_limit(
+            "command.omega_max_radps",
+            c.omega_max_radps,
+            safenav_runtime::config::YAW_RATE_CEILING_RADPS,
+        )?;
         if c.resume_after == 0 {
             return Err(Invalid::new("command.resume_after", "must be at least 1"));
         }
