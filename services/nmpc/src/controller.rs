@@ -715,7 +715,7 @@ mod tests {
 
     #[test]
     fn bad_input_is_a_stop_with_a_reason() {
-        let mut c = Controller::new(NmpcConfig::default());
+        let mut c = Controller::new(NmpcConfig::untimed());
         let cmd = c.step(State::new(f64::NAN, 0.0, 0.0), &[]);
         assert_eq!((cmd.status, cmd.control), (SolverStatus::NoInput, Control::ZERO));
         assert!(cmd.message.contains("not finite"));
@@ -728,7 +728,7 @@ mod tests {
 
     #[test]
     fn it_drives_towards_the_goal_and_stops_there() {
-        let cfg = NmpcConfig::default();
+        let cfg = NmpcConfig::untimed();
         let n = cfg.model.horizon;
         let mut c = Controller::new(cfg);
         let cmd = c.step(State::new(1.0, 0.0, 0.0), &[]);
@@ -754,7 +754,7 @@ mod tests {
             walls.extend([Obstacle::fixed(x, 1.5, 0.075), Obstacle::fixed(x, -1.5, 0.075)]);
         }
         walls.extend((0..=20).map(|k| Obstacle::fixed(-1.0, -1.5 + 0.15 * k as f64, 0.075)));
-        let mut c = Controller::new(NmpcConfig::default());
+        let mut c = Controller::new(NmpcConfig::untimed());
         let behind = [State::new(-0.001, 0.0, 0.0), State::new(-0.03, 0.0, 0.0)];
         let beside = State::new(0.5, -2.01, 0.0);
         for (obstacles, poses) in [(&[][..], &[behind[0], behind[1], beside][..]), (&walls[..], &behind[..])] {
@@ -773,7 +773,7 @@ mod tests {
     /// the U and in, and the robot drives it to the goal keeping d_safe.
     #[test]
     fn a_route_round_a_u_to_the_goal_is_found_and_driven() {
-        let mut cfg = NmpcConfig::default();
+        let mut cfg = NmpcConfig::untimed();
         cfg.reference.goal = [3.0, 0.0, 0.0];
         cfg.constraints.x_max_m = 5.0;
         cfg.constraints.y_min_m = -2.5;
@@ -811,7 +811,7 @@ mod tests {
     /// path bends round where they will meet, early, and d_safe holds throughout.
     #[test]
     fn a_head_on_walker_is_passed_at_d_safe() {
-        let cfg = NmpcConfig::default();
+        let cfg = NmpcConfig::untimed();
         let mut c = Controller::new(cfg);
         let mut pose = State::default();
         let mut person = Obstacle { center: [5.5, -0.25], velocity: [-0.3, 0.0], radius: 0.2 };
@@ -839,7 +839,7 @@ mod tests {
 
     #[test]
     fn a_blocked_corridor_is_a_halt() {
-        let mut cfg = NmpcConfig::default();
+        let mut cfg = NmpcConfig::untimed();
         cfg.constraints.y_min_m = -0.8;
         cfg.constraints.y_max_m = 0.8;
         let mut c = Controller::new(cfg);

@@ -169,7 +169,7 @@ mod tests {
 
     #[test]
     fn stale_old_or_broken_estimates_are_no_input_and_a_stop() {
-        let mut ctl = Controller::new(NmpcConfig::default());
+        let mut ctl = Controller::new(NmpcConfig::untimed());
         let mut obs = Vec::new();
         let now = 10_000 * MS;
         let c = control_step(&mut ctl, None, now, &mut obs);
@@ -230,7 +230,7 @@ mod tests {
         inputs(&e, now, 250, (2.0, 0.1), &mut obs).unwrap();
         assert!((obs[0].radius - 0.3).abs() < 1e-9, "capped: {}", obs[0].radius);
         e.covariance[0] = f64::NAN;
-        let mut ctl = Controller::new(NmpcConfig::default());
+        let mut ctl = Controller::new(NmpcConfig::untimed());
         let c = control_step(&mut ctl, Some(&e), now, &mut obs);
         assert_eq!((c.status, c.control.v), (SolverStatus::NoInput, 0.0));
         assert!(c.message.contains("covariance"), "{}", c.message);
@@ -240,7 +240,7 @@ mod tests {
     fn the_message_carries_the_command_and_validates() {
         let now = 10_000 * MS;
         let e = estimate(now - 20 * MS);
-        let mut ctl = Controller::new(NmpcConfig::default());
+        let mut ctl = Controller::new(NmpcConfig::untimed());
         let mut obs = Vec::new();
         let c = control_step(&mut ctl, Some(&e), now, &mut obs);
         assert!(matches!(c.status, SolverStatus::Solved | SolverStatus::Acceptable), "{c:?}");
