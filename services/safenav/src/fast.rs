@@ -104,11 +104,18 @@ impl Configs {
 }
 
 /// Runs `sc` for at most `limit_s` simulated seconds, or until the goal is reached.
-pub fn simulate(
+pub fn simulate(sc: &Scenario, cfg: Configs, limit_s: f64, progress: impl FnMut(f64, &Record)) -> (Record, Outcome) {
+    simulate_until(sc, cfg, limit_s, progress, || false)
+}
+
+/// [`simulate`], ending early (`interrupted`) once `stop` says so: asked every simulated
+/// 100 ms, a few ms of wall time.
+pub fn simulate_until(
     sc: &Scenario,
     cfg: Configs,
     limit_s: f64,
     mut progress: impl FnMut(f64, &Record),
+    stop: impl Fn() -> bool,
 ) -> (Record, Outcome) {
     let wall = std::time::Instant::now();
     let world = sc.world();
@@ -162,6 +169,7 @@ pub fn simulate(
     );
     let mut rec = Record::default();
     let mut reached = None;
+    let mut interrupted = false;
     let mut tick: u64 = 0;
     loop {
         let now = EPOCH_NS + tick * PHYSICS_DT_NS;
@@ -311,6 +319,10 @@ pub fn simulate(
         if at_goal || t >= limit_s {
             break;
         }
+        if ms.is_multiple_of(100) && stop() {
+            interrupted = true;
+            break;
+        }
         tick += 1;
     }
     // The last counters, for the report.
@@ -318,7 +330,7 @@ pub fn simulate(
     let outcome = Outcome {
         reached: reached.is_some(),
         time_to_goal_s: reached,
-        interrupted: false,
+        interrupted,
         duration_s: wall.elapsed().as_secs_f64(),
     };
     (rec, outcome)

@@ -175,6 +175,13 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: Cli) -> Result<i32, Box<dyn std::error::Error>> {
+    // Batch commands that only compute and write at the end keep the default SIGINT /
+    // SIGTERM: they end at once. With the handler installed they ignored the first signal
+    // (issue 19: replay, consistency, nmpc solve), since nothing in them looks at it.
+    let command = match batch(cli.command) {
+        Ok(done) => return done,
+        Err(other) => other,
+    };
     let shutdown = Shutdown::install()?;
     // Only the commands that look at a stack join its iceoryx2 domain. `run` makes its own,
     // `run --fast`, `nmpc` and `emulate` need none: opening a node for them left iceoryx2
@@ -183,7 +190,7 @@ fn run(cli: Cli) -> Result<i32, Box<dyn std::error::Error>> {
         let domain = Domain::new(&cli.domain)?;
         Ok(Ipc::open("safenav-tool", &domain)?)
     };
-    match cli.command {
+    match command {
         Command::Topics { window, json } => topics(&ipc()?, &shutdown, window, json),
         Command::Echo { topic, count, timeout, json } => echo(&ipc()?, &shutdown, &topic, count, timeout, json),
         Command::Latency { duration, json } => latency::run(&ipc()?, &shutdown, duration, json),
@@ -199,31 +206,42 @@ fn run(cli: Cli) -> Result<i32, Box<dyn std::error::Error>> {
             run::run(&args, &shutdown)
         }
         Command::Faults(args) => faults::run(&args, &shutdown),
+        Command::Emulate { device, link, faults, seed } => emulate::run(device, &link, &faults, seed, &shutdown),
+        other => batch(other).unwrap_or_else(|_| Ok(exit::SOFTWARE)),
+    }
+}
+
+/// The commands that run to completion without watching for a shutdown request; any
+/// other command is handed back.
+fn batch(command: Command) -> Result<Result<i32, Box<dyn std::error::Error>>, Command> {
+    Ok(match command {
         Command::Replay(args) => replay::run(&args),
         Command::Consistency(args) => consistency::run(&args),
         Command::Coverage(args) => Ok(coverage::run(&args)),
-        Command::Nmpc(NmpcCommand::Solve { instance, deployed, json }) => {
-            // An instance holds at most MAX_TRACKS obstacles: a few KiB.
-            let text = match safenav_runtime::config::read_capped(&instance, safenav_runtime::config::MAX_CONFIG_BYTES)
-            {
-                Ok(t) => t,
-                Err(e) => {
-                    eprintln!("safenav: {}: {e}", instance.display());
-                    return Ok(exit::USAGE);
-                }
-            };
-            match safenav_nmpc::solve_instance_json(&text, deployed) {
-                Ok(v) => {
-                    println!("{}", if json { v.to_string() } else { serde_json::to_string_pretty(&v)? });
-                    Ok(exit::OK)
-                }
-                Err(e) => {
-                    eprintln!("safenav: {}: {e}", instance.display());
-                    Ok(exit::CONFIG)
-                }
-            }
+        Command::Nmpc(NmpcCommand::Solve { instance, deployed, json }) => nmpc_solve(&instance, deployed, json),
+        other => return Err(other),
+    })
+}
+
+/// `safenav nmpc solve`: one NMPC instance from a file.
+fn nmpc_solve(instance: &std::path::Path, deployed: bool, json: bool) -> Result<i32, Box<dyn std::error::Error>> {
+    // An instance holds at most MAX_TRACKS obstacles: a few KiB.
+    let text = match safenav_runtime::config::read_capped(instance, safenav_runtime::config::MAX_CONFIG_BYTES) {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("safenav: {}: {e}", instance.display());
+            return Ok(exit::USAGE);
         }
-        Command::Emulate { device, link, faults, seed } => emulate::run(device, &link, &faults, seed, &shutdown),
+    };
+    match safenav_nmpc::solve_instance_json(&text, deployed) {
+        Ok(v) => {
+            println!("{}", if json { v.to_string() } else { serde_json::to_string_pretty(&v)? });
+            Ok(exit::OK)
+        }
+        Err(e) => {
+            eprintln!("safenav: {}: {e}", instance.display());
+            Ok(exit::CONFIG)
+        }
     }
 }
 

@@ -251,7 +251,7 @@ pub fn execute(args: &RunArgs, shutdown: &Shutdown) -> Result<Executed, Box<dyn 
             eprintln!("safenav: --inject needs the multi-process run (faults kill and stop processes); drop --fast");
             return Ok(refused(exit::USAGE));
         }
-        return run_fast(args, &scenario, &out);
+        return run_fast(args, &scenario, &out, shutdown);
     }
     let domain_name = args.domain.clone().unwrap_or_else(|| format!("run{}", std::process::id()));
     let domain = Domain::new(&domain_name)?;
@@ -404,7 +404,12 @@ impl Probes {
 }
 
 /// `--fast`: the in-process pipeline on simulated time ([`crate::fast`]), same report.
-fn run_fast(args: &RunArgs, sc: &Scenario, out: &Path) -> Result<Executed, Box<dyn std::error::Error>> {
+fn run_fast(
+    args: &RunArgs,
+    sc: &Scenario,
+    out: &Path,
+    shutdown: &Shutdown,
+) -> Result<Executed, Box<dyn std::error::Error>> {
     let cfg = match crate::fast::Configs::for_scenario(sc) {
         Ok(c) => c,
         Err(e) => {
@@ -414,24 +419,31 @@ fn run_fast(args: &RunArgs, sc: &Scenario, out: &Path) -> Result<Executed, Box<d
     };
     let limit = args.timeout.unwrap_or(sc.duration_s);
     let headless = args.headless;
-    let (rec, outcome) = crate::fast::simulate(sc, cfg, limit, |t, rec| {
-        if let (Some(g), Some(st), Some(c)) = (rec.truth.last(), rec.states.last(), rec.commands.last()) {
-            tracing::debug!(
-                t,
-                truth = ?(g.pose.x, g.pose.y, g.pose.yaw),
-                estimate = ?(st.pose.x, st.pose.y, st.pose.yaw),
-                status = ?ipc_types::SolverStatus::from_u32(c.status),
-                v = c.v_mps,
-                omega = c.omega_radps,
-                tracks = st.track_count,
-                "fast run"
-            );
-        }
-        if !headless {
-            let (x, y) = rec.truth.last().map_or((0.0, 0.0), |g| (g.pose.x, g.pose.y));
-            eprint!("\r{} (fast) {t:>5.1}/{limit:.0} s simulated  robot ({x:>5.2}, {y:>5.2})   ", sc.name);
-        }
-    });
+    let stop = || shutdown.requested().is_some();
+    let (rec, outcome) = crate::fast::simulate_until(
+        sc,
+        cfg,
+        limit,
+        |t, rec| {
+            if let (Some(g), Some(st), Some(c)) = (rec.truth.last(), rec.states.last(), rec.commands.last()) {
+                tracing::debug!(
+                    t,
+                    truth = ?(g.pose.x, g.pose.y, g.pose.yaw),
+                    estimate = ?(st.pose.x, st.pose.y, st.pose.yaw),
+                    status = ?ipc_types::SolverStatus::from_u32(c.status),
+                    v = c.v_mps,
+                    omega = c.omega_radps,
+                    tracks = st.track_count,
+                    "fast run"
+                );
+            }
+            if !headless {
+                let (x, y) = rec.truth.last().map_or((0.0, 0.0), |g| (g.pose.x, g.pose.y));
+                eprint!("\r{} (fast) {t:>5.1}/{limit:.0} s simulated  robot ({x:>5.2}, {y:>5.2})   ", sc.name);
+            }
+        },
+        stop,
+    );
     if !headless {
         eprintln!();
     }
@@ -442,7 +454,8 @@ fn run_fast(args: &RunArgs, sc: &Scenario, out: &Path) -> Result<Executed, Box<d
     report["plots"] = crate::plots::for_report(sc, &rec, out);
     report["estimation"]["nees"]["monte_carlo"] = crate::consistency::for_report(sc, args.consistency_runs, out);
     write_report(out, &report)?;
-    let code = if outcome.reached { exit::OK } else { exit::FAILURE };
+    // Interrupted: what ran is written, and the exit says it was cut short, as a live run's.
+    let code = if outcome.interrupted || outcome.reached { exit::OK } else { exit::FAILURE };
     Ok(Executed { code, report: Some(report), record: Some(rec), out: out.to_path_buf() })
 }
 
