@@ -180,7 +180,7 @@ fn run(cli: Cli) -> Result<i32, Box<dyn std::error::Error>> {
     // (issue 19: replay, consistency, nmpc solve), since nothing in them looks at it.
     let command = match batch(cli.command) {
         Ok(done) => return done,
-        Err(other) => other,
+        Err(other) => *other,
     };
     let shutdown = Shutdown::install()?;
     // Only the commands that look at a stack join its iceoryx2 domain. `run` makes its own,
@@ -213,13 +213,13 @@ fn run(cli: Cli) -> Result<i32, Box<dyn std::error::Error>> {
 
 /// The commands that run to completion without watching for a shutdown request; any
 /// other command is handed back.
-fn batch(command: Command) -> Result<Result<i32, Box<dyn std::error::Error>>, Command> {
+fn batch(command: Command) -> Result<Result<i32, Box<dyn std::error::Error>>, Box<Command>> {
     Ok(match command {
         Command::Replay(args) => replay::run(&args),
         Command::Consistency(args) => consistency::run(&args),
         Command::Coverage(args) => Ok(coverage::run(&args)),
         Command::Nmpc(NmpcCommand::Solve { instance, deployed, json }) => nmpc_solve(&instance, deployed, json),
-        other => return Err(other),
+        other => return Err(Box::new(other)),
     })
 }
 
