@@ -82,7 +82,10 @@ bind_topics! {
     StateEstimate => "safenav/estimate/state", "state";
     ControlCommand => "safenav/control/command", "command";
     SafetyState => "safenav/safety/state", "safety";
-    AppliedMotion => "safenav/base/applied", "applied";
+    // The simulator's motor model takes every one in order: a late physics step must see
+    // the zero between two commands (16 = 320 ms of the base's 20 ms output).
+    AppliedMotion => "safenav/base/applied", "applied",
+        Qos { buffer: 16, ..DEFAULT_QOS };
     Health => "safenav/health", "health",
         Qos { max_publishers: 24, ..DEFAULT_QOS };
     GroundTruth => "safenav/sim/truth", "truth";

@@ -10,6 +10,7 @@
 
 use clap::Parser;
 use iceoryx2::prelude::*;
+use ipc_types::topics::Message;
 use ipc_types::{AppliedMotion, GroundTruth, Producer, now_ns};
 use rand::SeedableRng;
 use safenav_runtime::config;
@@ -174,6 +175,7 @@ fn run(rt: &mut Runtime, sc: &Scenario, links: &std::path::Path, faults: &[(Stri
     // The command behind `wheels`, and what the wheels were driven to since the last truth.
     let mut wheels_command = 0u64;
     let mut drive = Drive::default();
+    let mut pending: Vec<AppliedMotion> = Vec::with_capacity(AppliedMotion::QOS.buffer);
     let mut last_t = 0.0f64;
     let mut ticks = 0u64;
     rt.ready();
@@ -188,23 +190,26 @@ fn run(rt: &mut Runtime, sc: &Scenario, links: &std::path::Path, faults: &[(Stri
         let ns_at = |at: f64| t_ns.saturating_sub(((t - at).max(0.0) * 1e9) as u64);
         // A motor controller stops by itself when commands stop coming.
         let target = |wheels, at: f64, now: f64| if now - at > params.command_timeout_s { [0.0; 2] } else { wheels };
-        match applied.receive_latest() {
-            Ok((Some(a), r)) => {
-                stats.count(&r);
-                // The wheels had the old speeds until the base applied the new ones (its
-                // stamp, on the same monotonic clock), and the new ones since.
-                let ago = t_ns.saturating_sub(a.header.stamp_ns) as f64 / 1e9;
-                let applied_at = (t - ago).clamp(last_t, t);
-                let held = target(wheels, wheels_at, applied_at);
-                robot.step(&params, held, applied_at - last_t, &mut rng);
-                drive.held(held, wheels_command, ns_at(applied_at));
-                last_t = applied_at;
-                wheels = [a.wheel_left_radps, a.wheel_right_radps];
-                wheels_command = a.command_stamp_ns;
-                wheels_at = applied_at;
-            }
-            Ok((None, r)) => stats.count(&r),
+        // Every applied motion since the last step, in order: a physics step late on a
+        // loaded machine must not skip a zero the base applied in between (taking only the
+        // latest drove the wheels on the command before it, up to 29 ms past its validity).
+        pending.clear();
+        match applied.receive_each(|a| pending.push(*a)) {
+            Ok(r) => stats.count(&r),
             Err(e) => stats.error(e.to_string()),
+        }
+        for a in &pending {
+            // The wheels had the old speeds until the base applied the new ones (its stamp,
+            // on the same monotonic clock), and the new ones since.
+            let ago = t_ns.saturating_sub(a.header.stamp_ns) as f64 / 1e9;
+            let applied_at = (t - ago).clamp(last_t, t);
+            let held = target(wheels, wheels_at, applied_at);
+            robot.step(&params, held, applied_at - last_t, &mut rng);
+            drive.held(held, wheels_command, ns_at(applied_at));
+            last_t = applied_at;
+            wheels = [a.wheel_left_radps, a.wheel_right_radps];
+            wheels_command = a.command_stamp_ns;
+            wheels_at = applied_at;
         }
         let held = target(wheels, wheels_at, t);
         robot.step(&params, held, t - last_t, &mut rng);
