@@ -87,13 +87,24 @@ fn nmpc_refuses_impossible_values() {
     }
 }
 
-/// Broken scenarios: a wrong type, and an empty one.
+/// Broken scenarios: a wrong type, an empty one, and values that parsed but make no world
+/// (issue 19: each of the last ones ran, aborted on allocation or reported −1e300).
 fn broken_scenarios(d: &TestDomain) -> Vec<(PathBuf, String)> {
     let text = shipped("scenarios/straight.toml");
     let key = first_number_key(&text);
+    let post = |center: &str, radius: &str| {
+        format!("{text}\n[[obstacles]]\nshape = \"circle\"\ncenter = {center}\nradius_m = {radius}\n")
+    };
+    let person = |extra: &str| format!("{text}\n[[people]]\npath = [[2.0, 1.0], [2.0, -1.0]]\n{extra}\n");
     vec![
         (write(d, "BROKEN.toml", &with_value(&text, &key, "\"oops\"")), key),
         (write(d, "EMPTY.toml", ""), "goal.waypoints".to_owned()),
+        (write(d, "LONG.toml", &with_value(&text, "duration_s", "1e9")), "duration_s".to_owned()),
+        (write(d, "HUGE-POST.toml", &post("[2.0, 0.0]", "1e300")), "obstacles[0].radius_m".to_owned()),
+        (write(d, "POST-OUTSIDE.toml", &post("[50.0, 0.0]", "0.2")), "obstacles[0].center".to_owned()),
+        (write(d, "START-IN-POST.toml", &post("[0.1, 0.0]", "0.2")), "robot.start".to_owned()),
+        (write(d, "NAN-APPEAR.toml", &person("appear_s = nan")), "people[0].appear_s".to_owned()),
+        (write(d, "HUGE-ARENA.toml", &with_value(&text, "arena.max", "[1e12, 1.5]")), "arena.max[0]".to_owned()),
     ]
 }
 

@@ -788,17 +788,19 @@ pub fn halts(safety: &[SafetyState]) -> usize {
         .count()
 }
 
-/// The controller's halts, episode by episode (consecutive Halted commands): when each
-/// began and ended (`null`: still halted at the end of the run), and its reason.
-/// `--timeout`: a number of seconds in (0, 86400]; `inf` or NaN would run (and record) for ever.
+/// `--timeout`: a number of seconds in (0, the longest scenario]; `inf` or NaN would run
+/// (and record) for ever.
 fn run_seconds(s: &str) -> Result<f64, String> {
+    let max = safenav_sim::scenario::MAX_DURATION_S;
     match s.parse::<f64>() {
-        Ok(v) if v > 0.0 && v <= 86_400.0 => Ok(v),
-        Ok(v) => Err(format!("must be more than 0 and at most 86400 seconds, got {v}")),
+        Ok(v) if v > 0.0 && v <= max => Ok(v),
+        Ok(v) => Err(format!("must be more than 0 and at most {max} seconds, got {v}")),
         Err(e) => Err(format!("not a number of seconds: {e}")),
     }
 }
 
+/// The controller's halts, episode by episode (consecutive Halted commands): when each
+/// began and ended (`null`: still halted at the end of the run), and its reason.
 pub fn halt_episodes(rec: &Record) -> Vec<serde_json::Value> {
     let mut out = Vec::new();
     let mut open: Option<(f64, u32)> = None;

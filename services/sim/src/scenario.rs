@@ -68,7 +68,7 @@ use crate::world::{Motion, Obstacle, Shape, Walker, World};
 use ipc_types::Pose2D;
 use safenav_a121::config::A121Config;
 use safenav_rplidar::scan::RplidarConfig;
-use safenav_runtime::config::{Config, Invalid, in_range, non_negative, positive};
+use safenav_runtime::config::{Config, Invalid, in_range, non_negative};
 use serde::Deserialize;
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -283,17 +283,37 @@ impl Default for Scenario {
     }
 }
 
+/// The longest scenario (s): a day, as `safenav run --timeout`.
+pub const MAX_DURATION_S: f64 = 86_400.0;
+/// How far an arena may reach from the origin along x and y (m).
+pub const MAX_ARENA_M: f64 = 100.0;
+
 impl Config for Scenario {
     fn validate(&self) -> Result<(), Invalid> {
-        positive("duration_s", self.duration_s)?;
-        positive("robot.radius_m", self.robot.radius_m)?;
-        positive("robot.wheel_base_m", self.robot.wheel_base_m)?;
-        positive("robot.wheel_radius_m", self.robot.wheel_radius_m)?;
-        non_negative("robot.actuator_lag_s", self.robot.actuator_lag_s)?;
-        non_negative("robot.slip_sigma", self.robot.slip_sigma)?;
-        positive("goal.reference_speed_mps", self.goal.reference_speed_mps)?;
-        positive("goal.tolerance_m", self.goal.tolerance_m)?;
+        // Ranges: a scenario is a room a small robot drives through for at most a day.
+        // Beyond them the simulator's grids and recordings would not fit in memory (a 1e12 m
+        // box, duration_s = 1e9) or the run would prove nothing (a 1e300 m post).
+        let upto = |key: &str, v: f64, max: f64| {
+            if v.is_finite() && v > 0.0 && v <= max {
+                Ok(())
+            } else {
+                Err(Invalid::new(key, format!("must be in (0, {max}], got {}", safenav_runtime::config::show(v))))
+            }
+        };
+        upto("duration_s", self.duration_s, MAX_DURATION_S)?;
+        upto("robot.radius_m", self.robot.radius_m, 2.0)?;
+        upto("robot.wheel_base_m", self.robot.wheel_base_m, 2.0)?;
+        upto("robot.wheel_radius_m", self.robot.wheel_radius_m, 0.5)?;
+        in_range("robot.actuator_lag_s", self.robot.actuator_lag_s, 0.0, 1.0)?;
+        in_range("robot.slip_sigma", self.robot.slip_sigma, 0.0, 0.5)?;
+        in_range("robot.start[2]", self.robot.start[2], -360.0, 360.0)?;
+        upto("goal.reference_speed_mps", self.goal.reference_speed_mps, safenav_runtime::config::SPEED_CEILING_MPS)?;
+        upto("goal.tolerance_m", self.goal.tolerance_m, 2.0)?;
         let a = &self.arena;
+        for k in 0..2 {
+            in_range(&format!("arena.min[{k}]"), a.min[k], -MAX_ARENA_M, MAX_ARENA_M)?;
+            in_range(&format!("arena.max[{k}]"), a.max[k], -MAX_ARENA_M, MAX_ARENA_M)?;
+        }
         if !(a.min[0] < a.max[0] && a.min[1] < a.max[1]) {
             return Err(Invalid::new("arena", "min must be below max in x and y"));
         }
@@ -306,12 +326,17 @@ impl Config for Scenario {
                 return Err(Invalid::new(format!("goal.waypoints[{i}]"), "lies outside the arena"));
             }
         }
+        let span = (a.max[0] - a.min[0]).max(a.max[1] - a.min[1]);
         for (i, o) in self.obstacles.iter().enumerate() {
+            if !inside(o.center) {
+                return Err(Invalid::new(format!("obstacles[{i}].center"), "lies outside the arena"));
+            }
             match o.shape {
-                ShapeKind::Circle => positive(&format!("obstacles[{i}].radius_m"), o.radius_m)?,
+                ShapeKind::Circle => upto(&format!("obstacles[{i}].radius_m"), o.radius_m, span)?,
                 ShapeKind::Box => {
-                    positive(&format!("obstacles[{i}].size[0]"), o.size[0])?;
-                    positive(&format!("obstacles[{i}].size[1]"), o.size[1])?;
+                    upto(&format!("obstacles[{i}].size[0]"), o.size[0], span)?;
+                    upto(&format!("obstacles[{i}].size[1]"), o.size[1], span)?;
+                    in_range(&format!("obstacles[{i}].yaw_deg"), o.yaw_deg, -360.0, 360.0)?;
                 }
             }
         }
@@ -319,11 +344,31 @@ impl Config for Scenario {
             if p.path.is_empty() {
                 return Err(Invalid::new(format!("people[{i}].path"), "needs at least one point"));
             }
-            positive(&format!("people[{i}].radius_m"), p.radius_m)?;
-            non_negative(&format!("people[{i}].speed_mps"), p.speed_mps)?;
-            if p.leave_s <= p.appear_s {
+            if let Some(k) = p.path.iter().position(|q| !inside(*q)) {
+                return Err(Invalid::new(format!("people[{i}].path[{k}]"), "lies outside the arena"));
+            }
+            upto(&format!("people[{i}].radius_m"), p.radius_m, 2.0)?;
+            in_range(&format!("people[{i}].speed_mps"), p.speed_mps, 0.0, 5.0)?;
+            in_range(&format!("people[{i}].appear_s"), p.appear_s, 0.0, MAX_DURATION_S)?;
+            // leave_s may be +inf (never leaves), not NaN.
+            if p.leave_s.is_nan() || p.leave_s <= p.appear_s {
                 return Err(Invalid::new(format!("people[{i}].leave_s"), "must be after appear_s"));
             }
+        }
+        // The robot must start free: a start inside an obstacle or a person there at t = 0
+        // is a collision before anything ran.
+        let start = [self.robot.start[0], self.robot.start[1]];
+        let placed = self.world().placed(0.0);
+        if let Some((d, k)) = World::nearest(&placed, start)
+            && d < self.robot.radius_m
+        {
+            return Err(Invalid::new(
+                "robot.start",
+                format!(
+                    "the robot (radius {} m) overlaps obstacle {} there: {d:.3} m to its surface",
+                    self.robot.radius_m, placed[k].id
+                ),
+            ));
         }
         self.validate_sensors()?;
         if self.obstacles.len() + self.people.len() > ipc_types::MAX_TRUTH_OBSTACLES {
