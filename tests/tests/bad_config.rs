@@ -177,3 +177,25 @@ fn coverage_reads_the_shipped_driver_configs_and_refuses_a_broken_one() {
     let broken = write(&d, "a121-broken.toml", &with_value(&text, &key, "\"oops\""));
     expect_refused(&d, "safenav", &["coverage", "--a121", broken.to_str().unwrap()], &broken, &key);
 }
+
+/// `safenav nmpc solve` prints its answer either way and exits 1 when the trajectory may
+/// not be applied (issue 19: "failed" exited 0).
+#[test]
+fn nmpc_solve_says_no_usable_trajectory_by_its_exit_code() {
+    let d = TestDomain::new();
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let good = root.join("data/nmpc-small.json");
+    let mut instance: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&good).unwrap()).unwrap();
+    let (status, out, _) =
+        d.run(&bin("safenav"), &["nmpc", "solve", "--instance", good.to_str().unwrap(), "--json"], WITHIN);
+    assert_eq!(status.code(), Some(0), "{out}");
+    // A post 0.1 m ahead of the start, inside d_safe, with hard constraints.
+    instance["obstacles"] = serde_json::json!([{"c": [0.6, 0.05], "v": [0.0, 0.0], "r": 0.2}]);
+    let bad = write(&d, "inside.json", &instance.to_string());
+    let (status, out, err) =
+        d.run(&bin("safenav"), &["nmpc", "solve", "--instance", bad.to_str().unwrap(), "--json"], WITHIN);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!(!matches!(v["status"].as_str(), Some("solved" | "acceptable")), "{v}");
+    assert_eq!(status.code(), Some(1), "{out}\n{err}");
+    assert!(err.contains("no usable trajectory") && err.contains("inside.json"), "{err}");
+}

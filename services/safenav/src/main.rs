@@ -236,7 +236,13 @@ fn nmpc_solve(instance: &std::path::Path, deployed: bool, json: bool) -> Result<
     match safenav_nmpc::solve_instance_json(&text, deployed) {
         Ok(v) => {
             println!("{}", if json { v.to_string() } else { serde_json::to_string_pretty(&v)? });
-            Ok(exit::OK)
+            // The answer is printed either way; the exit says whether it may be applied
+            // (issue 19: "failed" exited 0).
+            let usable = matches!(v["status"].as_str(), Some("solved" | "acceptable"));
+            if !usable {
+                eprintln!("safenav: {}: the solve ended {}: no usable trajectory", instance.display(), v["status"]);
+            }
+            Ok(if usable { exit::OK } else { exit::FAILURE })
         }
         Err(e) => {
             eprintln!("safenav: {}: {e}", instance.display());

@@ -200,6 +200,27 @@ impl Config for WatchdogConfig {
                 format!("must be 1..=command.deadline_ms ({}), got {}", c.deadline_ms, self.publish_period_ms),
             ));
         }
+        // Watched by service name as the health messages give it: a name that matches no
+        // service would watch nothing, silently, and the NMPC's death must always stop at once.
+        let known: Vec<String> = ipc_types::Producer::ALL
+            .iter()
+            .filter(|p| {
+                !matches!(p, ipc_types::Producer::Tool | ipc_types::Producer::Test | ipc_types::Producer::Watchdog)
+            })
+            .map(|p| p.as_str().to_lowercase())
+            .collect();
+        if let Some((i, w)) = self.processes.watch.iter().enumerate().find(|(_, w)| !known.contains(w)) {
+            return Err(Invalid::new(
+                format!("processes.watch[{i}]"),
+                format!("{w:?} is no service (one of {})", known.join(", ")),
+            ));
+        }
+        if !self.processes.watch.iter().any(|w| w == "nmpc") {
+            return Err(Invalid::new(
+                "processes.watch",
+                "must include \"nmpc\": the commander's death stops the robot at once",
+            ));
+        }
         if self.estimate.max_age_ms == 0 {
             return Err(Invalid::new("estimate.max_age_ms", "must be > 0"));
         }
@@ -645,6 +666,8 @@ mod tests {
                 .to_string()
         };
         assert!(bad("[command]\ndeadline_ms = 0\n").contains("command.deadline_ms"));
+        assert!(bad("[processes]\nwatch = []\n").contains("processes.watch"));
+        assert!(bad("[processes]\nwatch = [\"nmpc\", \"planner\"]\n").contains("processes.watch[1]"));
         assert!(bad("[command]\nv_max_mps = -1.0\n").contains("command.v_max_mps"));
         assert!(bad("[command]\nresume_after = 0\n").contains("command.resume_after"));
         assert!(bad("[command]\ndeadlin_ms = 100\n").contains("deadlin_ms"));
