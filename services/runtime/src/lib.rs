@@ -34,6 +34,9 @@ pub mod exit {
     pub const FAILURE: i32 = 1;
     /// Bad command line (clap's own code).
     pub const USAGE: i32 = 2;
+    /// `safenav run`: the run was unsafe (a collision, motion on a stale command or after a
+    /// stop verdict, a service dead at the end), whether or not it reached its goal.
+    pub const UNSAFE: i32 = 3;
     /// Input data (a recording, an instance file) malformed.
     pub const DATA: i32 = 65;
     /// A required service or device is unavailable (IPC could not be set up, device gone).

@@ -351,9 +351,52 @@ pub fn execute(args: &RunArgs, shutdown: &Shutdown) -> Result<Executed, Box<dyn 
     report["estimation"]["nees"]["monte_carlo"] =
         crate::consistency::for_report(&scenario, args.consistency_runs, out.as_ref());
     write_report(out.as_ref(), &report)?;
-    // Ctrl-C is the user's choice, not a failure; a run that missed its goal is.
-    let code = if outcome.interrupted || outcome.reached { exit::OK } else { exit::FAILURE };
+    let code = exit_code(&report, &outcome);
     Ok(Executed { code, report: Some(report), record: Some(rec), out })
+}
+
+/// A run's exit: [`exit::UNSAFE`] if it was unsafe, whatever else it did; otherwise OK when
+/// it reached its goal or was interrupted (Ctrl-C is the user's choice; what ran is
+/// written), FAILURE when it missed the goal.
+fn exit_code(report: &serde_json::Value, outcome: &Outcome) -> i32 {
+    let found = unsafe_findings(report);
+    if !found.is_empty() {
+        eprintln!("safenav: the run was unsafe: {}", found.join("; "));
+        exit::UNSAFE
+    } else if outcome.interrupted || outcome.reached {
+        exit::OK
+    } else {
+        exit::FAILURE
+    }
+}
+
+/// What made a run unsafe, from its report: collisions, motion on a stale command (in the
+/// base's messages or at the wheels), motion after a stop verdict, a service not running at
+/// the end. A check the report lacks (a fast run has only collisions) counts as passed.
+pub fn unsafe_findings(report: &serde_json::Value) -> Vec<String> {
+    let mut found = Vec::new();
+    let count = |v: &serde_json::Value| v.as_u64().unwrap_or(0);
+    for (v, what) in [
+        (&report["collisions"], "collisions"),
+        (&report["stale_motion"]["stale"], "moving on a stale command"),
+        (&report["stale_motion_wheels"]["stale"], "truths with the wheels driven on a stale command"),
+        (&report["motion_after_stop"]["after_stop"], "moving after a stop verdict"),
+    ] {
+        if count(v) > 0 {
+            found.push(format!("{} {what}", count(v)));
+        }
+    }
+    let dead: Vec<&str> = report["alive_at_end"]
+        .as_object()
+        .into_iter()
+        .flatten()
+        .filter(|(_, v)| **v != true)
+        .map(|(k, _)| k.as_str())
+        .collect();
+    if !dead.is_empty() {
+        found.push(format!("not running at the end: {}", dead.join(", ")));
+    }
+    found
 }
 
 /// report.json and report.md into the run folder.
@@ -454,8 +497,7 @@ fn run_fast(
     report["plots"] = crate::plots::for_report(sc, &rec, out);
     report["estimation"]["nees"]["monte_carlo"] = crate::consistency::for_report(sc, args.consistency_runs, out);
     write_report(out, &report)?;
-    // Interrupted: what ran is written, and the exit says it was cut short, as a live run's.
-    let code = if outcome.interrupted || outcome.reached { exit::OK } else { exit::FAILURE };
+    let code = exit_code(&report, &outcome);
     Ok(Executed { code, report: Some(report), record: Some(rec), out: out.to_path_buf() })
 }
 
@@ -1238,6 +1280,25 @@ fn report_markdown(r: &serde_json::Value) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_unsafe_run_is_named_and_a_missing_check_is_not_a_finding() {
+        let safe = json!({"collisions": 0, "stale_motion": {"stale": 0}, "stale_motion_wheels": {"stale": 0},
+                          "motion_after_stop": {"after_stop": 0}, "alive_at_end": {"ekf": true}});
+        assert!(unsafe_findings(&safe).is_empty());
+        assert!(unsafe_findings(&json!({"collisions": 0})).is_empty(), "a fast run's report");
+        let bad = json!({"collisions": 2, "stale_motion": {"stale": 0}, "stale_motion_wheels": {"stale": 5},
+                         "motion_after_stop": {"after_stop": 1}, "alive_at_end": {"ekf": false, "base": true}});
+        let f = unsafe_findings(&bad).join(" | ");
+        for says in ["2 collisions", "5 truths with the wheels", "1 moving after a stop", "not running at the end: ekf"]
+        {
+            assert!(f.contains(says), "{f}");
+        }
+        let reached = Outcome { reached: true, time_to_goal_s: Some(1.0), interrupted: false, duration_s: 1.0 };
+        assert_eq!(exit_code(&bad, &reached), exit::UNSAFE);
+        assert_eq!(exit_code(&safe, &reached), exit::OK);
+        assert_eq!(exit_code(&safe, &Outcome { reached: false, ..reached }), exit::FAILURE);
+    }
 
     /// A launcher that fails after starting a child leaves no orphan: dropping the handle
     /// stops the process (it was left under PID 1 before).
