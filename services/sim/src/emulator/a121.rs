@@ -221,6 +221,17 @@ impl Device {
             self.setup = None;
             return self.error(format!("invalid config: {e}"));
         }
+        // The sensor cannot deliver frames faster than it measures them. A host asking for
+        // more (frame_rate 1e300) got a period the stream's clock could not advance by, and
+        // the emulator spun for ever, deaf to SIGTERM.
+        let fastest = max_sweep_rate(&config) / config.sweeps_per_frame as f64;
+        if config.frame_rate > fastest {
+            self.setup = None;
+            return self.error(format!(
+                "invalid config: frame_rate {} Hz exceeds what this configuration measures ({fastest:.0} Hz)",
+                safenav_runtime::config::show(config.frame_rate)
+            ));
+        }
         let meta = Metadata::for_config(&config, self.cfg.temperature_c, max_sweep_rate(&config));
         self.setup = Some(config);
         self.respond(Response::Metadata { tick_period: 0, metadata: vec![vec![meta]] });
@@ -472,6 +483,11 @@ mod tests {
         assert!(m.contains("4095"), "{m}");
         d.input(&Command::StartStreaming.encode(), 0.0);
         assert_eq!(one(&mut d), Response::Error("start_streaming before setup".into()));
+        // Faster frames than the sensor measures (1e300 Hz spun the emulator for ever).
+        let fast = SensorConfig { frame_rate: 1e300, ..DriverConfig::default().sensor_config() };
+        d.input(&Command::Setup { sensor_id: 1, config: fast }.encode(), 0.0);
+        let Response::Error(m) = one(&mut d) else { panic!() };
+        assert!(m.contains("frame_rate 1e300"), "{m}");
         d.input(b"{\"cmd\":\"self_destruct\"}\n", 0.0);
         let Response::Error(m) = one(&mut d) else { panic!() };
         assert!(m.contains("self_destruct"), "{m}");
