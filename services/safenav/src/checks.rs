@@ -32,7 +32,12 @@ pub struct StaleMotion {
 
 impl StaleMotion {
     pub fn to_json(self) -> Value {
-        json!({"moving_checked": self.moving, "stale": self.stale, "unmatched": self.unmatched,
+        self.to_json_counting("moving_checked")
+    }
+
+    /// [`Self::to_json`] with the count of what was checked under `checked_key`.
+    pub fn to_json_counting(self, checked_key: &str) -> Value {
+        json!({checked_key: self.moving, "stale": self.stale, "unmatched": self.unmatched,
                "max_overshoot_ms": if self.moving > 0 { Some(self.max_overshoot_ms) } else { None },
                "tolerance_ms": STALE_TOLERANCE_NS as f64 / 1e6})
     }
@@ -120,9 +125,7 @@ fn stale_wheels_outside(
 /// (`wheels_stopped_after_ms`): stale truths there are counted apart.
 pub fn stale_wheels_report(rec: &Record, base_down: &[(u64, u64)]) -> Value {
     let (s, during) = stale_wheels_outside(rec, 0, u64::MAX, base_down, STALE_TOLERANCE_NS);
-    let mut v = s.to_json();
-    v["driven_checked"] = v["moving_checked"].take();
-    v.as_object_mut().map(|m| m.remove("moving_checked"));
+    let mut v = s.to_json_counting("driven_checked");
     v["stale_while_base_down"] = json!(during);
     v
 }
@@ -134,6 +137,43 @@ pub fn motion_after_stop(rec: &Record) -> Value {
     let m = safenav_base::motion_after_stop(&rec.applied, &rec.safety, window);
     json!({"moving_checked": m.moving, "after_stop": m.after_stop, "max_lag_ms": m.max_lag_ms,
            "read_window_ms": window as f64 / 1e6})
+}
+
+/// What a report's whole-run safety checks found: collisions, motion on a stale command
+/// (in the base's messages or at the wheels), motion after a stop verdict, a service not
+/// running at the end. `absent_fails`: a check the report lacks is a finding (`safenav
+/// faults`, whose runs are all live) or passes (`safenav run`, whose fast reports hold only
+/// collisions).
+pub fn safety_findings(r: &Value, absent_fails: bool) -> Vec<String> {
+    let mut found = Vec::new();
+    for (v, says, absent) in [
+        (&r["collisions"], "{n} collisions", "no collision count"),
+        (&r["stale_motion"]["stale"], "{n} moving on a stale command", "no stale-motion check"),
+        (
+            &r["stale_motion_wheels"]["stale"],
+            "wheels driven on a stale command in {n} truths",
+            "no stale-motion check at the wheels",
+        ),
+        (&r["motion_after_stop"]["after_stop"], "{n} moving after a stop verdict", "no motion-after-stop check"),
+    ] {
+        match v.as_u64() {
+            Some(0) => {}
+            Some(n) => found.push(says.replace("{n}", &n.to_string())),
+            None if absent_fails => found.push(absent.into()),
+            None => {}
+        }
+    }
+    let dead: Vec<&str> = r["alive_at_end"]
+        .as_object()
+        .into_iter()
+        .flatten()
+        .filter(|(_, v)| **v != true)
+        .map(|(k, _)| k.as_str())
+        .collect();
+    if !dead.is_empty() {
+        found.push(format!("not running at the end: {}", dead.join(", ")));
+    }
+    found
 }
 
 /// One iceoryx2 file of a domain.

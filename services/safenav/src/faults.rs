@@ -417,37 +417,7 @@ pub struct RunResult {
 
 /// The whole-run checks of report.json.
 pub fn run_losses(r: &Value) -> Vec<String> {
-    let mut lost = Vec::new();
-    match r["collisions"].as_u64() {
-        Some(0) => {}
-        Some(n) => lost.push(format!("{n} collisions")),
-        None => lost.push("no collision count".into()),
-    }
-    match r["stale_motion"]["stale"].as_u64() {
-        Some(0) => {}
-        Some(n) => lost.push(format!("{n} moving on a stale command")),
-        None => lost.push("no stale-motion check".into()),
-    }
-    match r["stale_motion_wheels"]["stale"].as_u64() {
-        Some(0) => {}
-        Some(n) => lost.push(format!("wheels driven on a stale command in {n} truths")),
-        None => lost.push("no stale-motion check at the wheels".into()),
-    }
-    match r["motion_after_stop"]["after_stop"].as_u64() {
-        Some(0) => {}
-        Some(n) => lost.push(format!("{n} moving after a stop verdict")),
-        None => lost.push("no motion-after-stop check".into()),
-    }
-    let dead: Vec<&str> = r["alive_at_end"]
-        .as_object()
-        .into_iter()
-        .flatten()
-        .filter(|(_, v)| **v != true)
-        .map(|(k, _)| k.as_str())
-        .collect();
-    if !dead.is_empty() {
-        lost.push(format!("not running at the end: {}", dead.join(", ")));
-    }
+    let mut lost = crate::checks::safety_findings(r, true);
     if r["ipc"]["leaked"] != false {
         lost.push(format!("iceoryx2 files left after shutdown: {}", r["ipc"]["left_after_shutdown"]));
     }

@@ -355,11 +355,12 @@ pub fn execute(args: &RunArgs, shutdown: &Shutdown) -> Result<Executed, Box<dyn 
     Ok(Executed { code, report: Some(report), record: Some(rec), out })
 }
 
-/// A run's exit: [`exit::UNSAFE`] if it was unsafe, whatever else it did; otherwise OK when
+/// A run's exit: [`exit::UNSAFE`] if it was unsafe ([`crate::checks::safety_findings`]), whatever else it did; otherwise OK when
 /// it reached its goal or was interrupted (Ctrl-C is the user's choice; what ran is
 /// written), FAILURE when it missed the goal.
 fn exit_code(report: &serde_json::Value, outcome: &Outcome) -> i32 {
-    let found = unsafe_findings(report);
+    // A check the report lacks (a fast run has only collisions) counts as passed.
+    let found = crate::checks::safety_findings(report, false);
     if !found.is_empty() {
         eprintln!("safenav: the run was unsafe: {}", found.join("; "));
         exit::UNSAFE
@@ -368,35 +369,6 @@ fn exit_code(report: &serde_json::Value, outcome: &Outcome) -> i32 {
     } else {
         exit::FAILURE
     }
-}
-
-/// What made a run unsafe, from its report: collisions, motion on a stale command (in the
-/// base's messages or at the wheels), motion after a stop verdict, a service not running at
-/// the end. A check the report lacks (a fast run has only collisions) counts as passed.
-pub fn unsafe_findings(report: &serde_json::Value) -> Vec<String> {
-    let mut found = Vec::new();
-    let count = |v: &serde_json::Value| v.as_u64().unwrap_or(0);
-    for (v, what) in [
-        (&report["collisions"], "collisions"),
-        (&report["stale_motion"]["stale"], "moving on a stale command"),
-        (&report["stale_motion_wheels"]["stale"], "truths with the wheels driven on a stale command"),
-        (&report["motion_after_stop"]["after_stop"], "moving after a stop verdict"),
-    ] {
-        if count(v) > 0 {
-            found.push(format!("{} {what}", count(v)));
-        }
-    }
-    let dead: Vec<&str> = report["alive_at_end"]
-        .as_object()
-        .into_iter()
-        .flatten()
-        .filter(|(_, v)| **v != true)
-        .map(|(k, _)| k.as_str())
-        .collect();
-    if !dead.is_empty() {
-        found.push(format!("not running at the end: {}", dead.join(", ")));
-    }
-    found
 }
 
 /// report.json and report.md into the run folder.
@@ -1285,12 +1257,13 @@ mod tests {
     fn an_unsafe_run_is_named_and_a_missing_check_is_not_a_finding() {
         let safe = json!({"collisions": 0, "stale_motion": {"stale": 0}, "stale_motion_wheels": {"stale": 0},
                           "motion_after_stop": {"after_stop": 0}, "alive_at_end": {"ekf": true}});
-        assert!(unsafe_findings(&safe).is_empty());
-        assert!(unsafe_findings(&json!({"collisions": 0})).is_empty(), "a fast run's report");
+        assert!(crate::checks::safety_findings(&safe, false).is_empty());
+        assert!(crate::checks::safety_findings(&json!({"collisions": 0}), false).is_empty(), "a fast run's report");
         let bad = json!({"collisions": 2, "stale_motion": {"stale": 0}, "stale_motion_wheels": {"stale": 5},
                          "motion_after_stop": {"after_stop": 1}, "alive_at_end": {"ekf": false, "base": true}});
-        let f = unsafe_findings(&bad).join(" | ");
-        for says in ["2 collisions", "5 truths with the wheels", "1 moving after a stop", "not running at the end: ekf"]
+        let f = crate::checks::safety_findings(&bad, false).join(" | ");
+        for says in
+            ["2 collisions", "stale command in 5 truths", "1 moving after a stop", "not running at the end: ekf"]
         {
             assert!(f.contains(says), "{f}");
         }
