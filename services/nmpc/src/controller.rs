@@ -548,49 +548,41 @@ impl Controller {
         self.solution.iterations = iterations;
         let s = &self.solution;
         let elapsed = start.elapsed();
-        match s.status {
-            SqpStatus::Solved | SqpStatus::Acceptable => {
+        // A plan to drive: solved, acceptable, or infeasible but the better of two evils
+        // when something that moves corners the robot (standing still would let it come
+        // further inside d_safe than this plan, the least violation the SQP found).
+        let drive = match s.status {
+            SqpStatus::Solved => Some((SolverStatus::Solved, String::new())),
+            SqpStatus::Acceptable => Some((SolverStatus::Acceptable, String::new())),
+            SqpStatus::Infeasible => evasion(p, pose, obstacles, s).map(|still| {
+                let message = format!(
+                    "evading: standing still, a moving obstacle would come {still:.2} m inside d_safe; this plan {:.2} m",
+                    s.max_violation
+                );
+                (SolverStatus::Acceptable, message)
+            }),
+            SqpStatus::Failed => None,
+        };
+        match drive {
+            Some((status, message)) => {
                 self.warm.clear();
                 self.warm.extend_from_slice(&s.u);
                 self.warm_valid = true;
                 self.predicted.clear();
                 self.predicted.extend_from_slice(&s.x);
                 Command {
-                    status: if s.status == SqpStatus::Solved { SolverStatus::Solved } else { SolverStatus::Acceptable },
+                    status,
                     control: s.u[0],
                     cost: s.objective,
                     literal_cost: s.literal_objective,
                     iterations: s.iterations,
                     solve_time: elapsed,
                     min_clearance: s.min_clearance,
-                    message: String::new(),
+                    message,
                     halt_reason: None,
                 }
             }
-            SqpStatus::Infeasible if let Some(still) = evasion(p, pose, obstacles, s) => {
-                // Cornered by something that moves: standing still would let it come
-                // further inside d_safe than this plan, the least violation the SQP found.
-                self.warm.clear();
-                self.warm.extend_from_slice(&s.u);
-                self.warm_valid = true;
-                self.predicted.clear();
-                self.predicted.extend_from_slice(&s.x);
-                Command {
-                    status: SolverStatus::Acceptable,
-                    control: s.u[0],
-                    cost: s.objective,
-                    literal_cost: s.literal_objective,
-                    iterations: s.iterations,
-                    solve_time: elapsed,
-                    min_clearance: s.min_clearance,
-                    message: format!(
-                        "evading: standing still, a moving obstacle would come {still:.2} m inside d_safe; this plan {:.2} m",
-                        s.max_violation
-                    ),
-                    halt_reason: None,
-                }
-            }
-            SqpStatus::Infeasible | SqpStatus::Failed => {
+            None => {
                 self.warm_valid = false;
                 let mut c = if s.status == SqpStatus::Infeasible {
                     // A route exists, but no motion within the limits keeps d_safe now.
