@@ -83,12 +83,7 @@ impl Config for BaseConfig {
     fn validate(&self) -> Result<(), Invalid> {
         positive("wheel_base_m", self.wheel_base_m)?;
         positive("wheel_radius_m", self.wheel_radius_m)?;
-        safenav_runtime::config::motion_limit("v_max_mps", self.v_max_mps, safenav_runtime::config::SPEED_CEILING_MPS)?;
-        safenav_runtime::config::motion_limit(
-            "omega_max_radps",
-            self.omega_max_radps,
-            safenav_runtime::config::YAW_RATE_CEILING_RADPS,
-        )?;
+        safenav_runtime::config::motion_limits("", self.v_max_mps, self.omega_max_radps)?;
         if self.watchdog_timeout_ms == 0 || self.watchdog_timeout_ms > 1000 {
             return Err(Invalid::new(
                 "watchdog_timeout_ms",

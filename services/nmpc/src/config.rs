@@ -306,16 +306,7 @@ impl Config for NmpcConfig {
         non_negative("constraints.d_safe_m", k.d_safe_m)?;
         in_range("constraints.position_sigmas", k.position_sigmas, 0.0, 10.0)?;
         in_range("constraints.position_margin_max_m", k.position_margin_max_m, 0.0, 1.0)?;
-        safenav_runtime::config::motion_limit(
-            "constraints.v_max_mps",
-            k.v_max_mps,
-            safenav_runtime::config::SPEED_CEILING_MPS,
-        )?;
-        safenav_runtime::config::motion_limit(
-            "constraints.omega_max_radps",
-            k.omega_max_radps,
-            safenav_runtime::config::YAW_RATE_CEILING_RADPS,
-        )?;
+        safenav_runtime::config::motion_limits("constraints.", k.v_max_mps, k.omega_max_radps)?;
         if c.potential == PotentialKind::Cutoff
             && !(c.potential_cutoff_m.is_finite() && c.potential_cutoff_m > k.d_safe_m)
         {

@@ -123,13 +123,21 @@ pub const SPEED_CEILING_MPS: f64 = 1.0;
 /// Likewise for the yaw rate (rad/s): one turn a second.
 pub const YAW_RATE_CEILING_RADPS: f64 = std::f64::consts::TAU;
 
-/// A motion limit: finite, > 0 and at most `ceiling`.
-pub fn motion_limit(key: &str, v: f64, ceiling: f64) -> Result<(), Invalid> {
-    if v.is_finite() && v > 0.0 && v <= ceiling {
-        Ok(())
-    } else {
-        Err(Invalid::new(key, format!("must be in (0, {ceiling}] (the platform's envelope), got {}", show(v))))
+/// A config's motion limits `{section}v_max_mps` and `{section}omega_max_radps`: each
+/// finite, > 0 and within the platform's envelope ([`SPEED_CEILING_MPS`],
+/// [`YAW_RATE_CEILING_RADPS`]).
+pub fn motion_limits(section: &str, v_max_mps: f64, omega_max_radps: f64) -> Result<(), Invalid> {
+    for (key, v, ceiling) in
+        [("v_max_mps", v_max_mps, SPEED_CEILING_MPS), ("omega_max_radps", omega_max_radps, YAW_RATE_CEILING_RADPS)]
+    {
+        if !(v.is_finite() && v > 0.0 && v <= ceiling) {
+            return Err(Invalid::new(
+                format!("{section}{key}"),
+                format!("must be in (0, {ceiling}] (the platform's envelope), got {}", show(v)),
+            ));
+        }
     }
+    Ok(())
 }
 
 pub fn in_range(key: &str, v: f64, min: f64, max: f64) -> Result<(), Invalid> {

@@ -181,16 +181,7 @@ impl Config for WatchdogConfig {
                 ),
             ));
         }
-        safenav_runtime::config::motion_limit(
-            "command.v_max_mps",
-            c.v_max_mps,
-            safenav_runtime::config::SPEED_CEILING_MPS,
-        )?;
-        safenav_runtime::config::motion_limit(
-            "command.omega_max_radps",
-            c.omega_max_radps,
-            safenav_runtime::config::YAW_RATE_CEILING_RADPS,
-        )?;
+        safenav_runtime::config::motion_limits("command.", c.v_max_mps, c.omega_max_radps)?;
         if c.resume_after == 0 {
             return Err(Invalid::new("command.resume_after", "must be at least 1"));
         }
