@@ -174,20 +174,13 @@ fn iceoryx<M: Message + Synth>(mode: Mode, samples: usize) -> (Summary, Summary)
     let pubsub = ipc.pubsub::<M>().unwrap();
     let listeners = ipc.events::<M>().unwrap();
     use iceoryx2::service::port_factory::PortFactory;
-    let start = Instant::now();
-    while pubsub.dynamic_config().number_of_subscribers() == 0 || listeners.dynamic_config().number_of_listeners() == 0
-    {
-        assert!(start.elapsed() < Duration::from_secs(10), "receiver did not connect");
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    std::thread::sleep(Duration::from_millis(100)); // its WaitSet is attached by now
-    let msg = M::synth(1);
-    let mut next = Instant::now();
-    for _ in 0..samples + WARMUP {
-        next += PERIOD;
-        publisher.publish(&msg).unwrap();
-        wait_until(mode, next);
-    }
+    await_receiver(|| {
+        pubsub.dynamic_config().number_of_subscribers() > 0 && listeners.dynamic_config().number_of_listeners() > 0
+    });
+    // The runtime's publisher stamps seq and time itself.
+    paced(mode, samples + WARMUP, false, |msg: &M| {
+        publisher.publish(msg).unwrap();
+    });
     let (s, lost) = read_summaries(child, 2);
     report_lost("iceoryx2 (WaitSet, unix datagram event)", lost, samples + WARMUP);
     (s[0], s[1])
@@ -206,20 +199,40 @@ fn socket<M: Message + Synth>(mode: Mode, samples: usize) -> Summary {
     let child =
         spawn_child(format!("uds:{}:{}:{}:{}", M::SHORT, samples + WARMUP, mode.name(), dir.display()), "unused");
     let (mut stream, _) = listener.accept().unwrap();
-    let mut msg = M::synth(1);
-    let mut next = Instant::now();
-    for i in 0..samples + WARMUP {
-        next += PERIOD;
-        let h = msg.header_mut();
-        h.seq = i as u64 + 1;
-        h.stamp_ns = now_ns();
-        h.source_stamp_ns = h.stamp_ns;
-        stream.write_all(as_bytes(&msg)).unwrap();
-        wait_until(mode, next);
-    }
+    paced(mode, samples + WARMUP, true, |msg: &M| stream.write_all(as_bytes(msg)).unwrap());
     let (s, _) = read_summaries(child, 1);
     let _ = std::fs::remove_file(&dir);
     s[0]
+}
+
+/// Waits (at most 10 s) until the receiver's ports are there, then 100 ms more: its wait
+/// is set up by then.
+fn await_receiver(connected: impl Fn() -> bool) {
+    let start = Instant::now();
+    while !connected() {
+        assert!(start.elapsed() < Duration::from_secs(10), "receiver did not connect");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    std::thread::sleep(Duration::from_millis(100));
+}
+
+/// Sends `n` messages one [`PERIOD`] apart (sleeping or spinning between them), each
+/// stamped with its seq (from 1) and the time of sending when `stamp` (a transport that
+/// does not stamp itself).
+fn paced<M: Message + Synth>(mode: Mode, n: usize, stamp: bool, mut send: impl FnMut(&M)) {
+    let mut msg = M::synth(1);
+    let mut next = Instant::now();
+    for i in 0..n {
+        next += PERIOD;
+        if stamp {
+            let h = msg.header_mut();
+            h.seq = i as u64 + 1;
+            h.stamp_ns = now_ns();
+            h.source_stamp_ns = h.stamp_ns;
+        }
+        send(&msg);
+        wait_until(mode, next);
+    }
 }
 
 fn wait_until(mode: Mode, t: Instant) {
@@ -405,25 +418,13 @@ mod sem {
         let notifier = events.notifier_builder().create().expect("notifier");
         let child = spawn_child(format!("sem:{}:{}:{}:{name}", M::SHORT, samples + WARMUP, mode.name()), "unused");
         use iceoryx2::service::port_factory::PortFactory;
-        let start = Instant::now();
-        while pubsub.dynamic_config().number_of_subscribers() == 0 || events.dynamic_config().number_of_listeners() == 0
-        {
-            assert!(start.elapsed() < Duration::from_secs(10), "receiver did not connect");
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        std::thread::sleep(Duration::from_millis(100));
-        let mut msg = M::synth(1);
-        let mut next = Instant::now();
-        for i in 0..samples + WARMUP {
-            next += PERIOD;
-            let h = msg.header_mut();
-            h.seq = i as u64 + 1;
-            h.stamp_ns = now_ns();
-            h.source_stamp_ns = h.stamp_ns;
-            publisher.send_copy(msg).expect("send");
+        await_receiver(|| {
+            pubsub.dynamic_config().number_of_subscribers() > 0 && events.dynamic_config().number_of_listeners() > 0
+        });
+        paced(mode, samples + WARMUP, true, |msg: &M| {
+            publisher.send_copy(*msg).expect("send");
             notifier.notify().expect("notify");
-            wait_until(mode, next);
-        }
+        });
         let (s, lost) = read_summaries(child, 1);
         report_lost("iceoryx2 semaphore event", lost, samples + WARMUP);
         s[0]
