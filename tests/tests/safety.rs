@@ -96,10 +96,13 @@ fn sigstop_of_the_nmpc_stops_and_sigcont_resumes_after_fresh_commands() {
         let cont = now_ns();
         nmpc.signal(libc::SIGCONT);
         assert!(o.until_moving(UP), "did not resume after SIGCONT\n{}", stack.logs());
-        let first_motion =
-            o.applied_log.iter().find(|a| a.header.stamp_ns > cont && is_moving(a)).unwrap().header.stamp_ns;
-        let fresh =
-            o.command_log.iter().filter(|c| c.header.stamp_ns > cont && c.header.stamp_ns <= first_motion).count();
+        // Counted by the commands' seq: the base names the command it first applied, and the
+        // observer need not have seen every command in between (its buffer holds 4, and on a
+        // loaded machine it can go unscheduled that long: CI beside two fast-mode batteries
+        // counted 2).
+        let first_motion = *o.applied_log.iter().find(|a| a.header.stamp_ns > cont && is_moving(a)).unwrap();
+        let before = o.command_log.iter().filter(|c| c.header.stamp_ns <= cont).map(|c| c.header.seq).max().unwrap();
+        let fresh = first_motion.command_seq.saturating_sub(before);
         assert!(fresh >= 3, "resumed after {fresh} fresh commands, needs 3");
         println!(
             "SIGSTOP round {round}: zero {:.1} ms after the last command; resumed after {fresh} fresh commands",
@@ -214,7 +217,10 @@ fn no_motion_is_applied_after_a_stop_verdict() {
     o.poll();
     let window = safenav_base::VERDICT_READ_WINDOW_NS;
     let m = safenav_base::motion_after_stop(&o.applied_log, &o.safety_log, window);
-    println!("{stops} stops, {} moving applied checked: {} after a stop verdict", m.moving, m.after_stop);
+    println!(
+        "{stops} stops, {} moving applied checked: {} after a stop verdict, {} unchecked (verdicts the observer missed)",
+        m.moving, m.after_stop, m.unchecked
+    );
     assert!(m.moving > 100, "too little motion to check: {m:?}");
     assert_eq!(m.after_stop, 0, "moving after a stop verdict (worst {:?} ms after it)", m.max_lag_ms);
 }

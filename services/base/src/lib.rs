@@ -224,24 +224,36 @@ pub struct MotionAfterStop {
     pub after_stop: usize,
     /// The worst of them: how long after that verdict (ms).
     pub max_lag_ms: Option<f64>,
+    /// Moving after a stop as far as the record shows, but with verdicts missing from it
+    /// there (a gap in their seq: a recorder or observer not scheduled for a whole buffer),
+    /// so a run verdict may have come in between: the record cannot tell, and says so.
+    pub unchecked: usize,
 }
 
 /// [`MotionAfterStop`] of `applied` against `verdicts` (both as recorded; sorted here by
 /// stamp). An `applied` before the first verdict is the gate's `WatchdogSilent` case and is
 /// counted as after a stop.
 pub fn motion_after_stop(applied: &[AppliedMotion], verdicts: &[SafetyState], window_ns: u64) -> MotionAfterStop {
-    let mut v: Vec<(u64, bool)> =
-        verdicts.iter().map(|s| (s.header.stamp_ns, s.mode == SafetyMode::Run.code())).collect();
-    v.sort_unstable_by_key(|&(t, _)| t);
+    let mut v: Vec<(u64, bool, u64)> =
+        verdicts.iter().map(|s| (s.header.stamp_ns, s.mode == SafetyMode::Run.code(), s.header.seq)).collect();
+    v.sort_unstable_by_key(|&(t, _, _)| t);
     let mut out = MotionAfterStop::default();
     for a in applied.iter().filter(|a| a.v_mps != 0.0 || a.omega_radps != 0.0) {
         out.moving += 1;
         // The newest verdict the base must have read before it stamped `a`, and those
         // published since: a run verdict among them may have been read already.
-        let seen = v.partition_point(|&(t, _)| t.saturating_add(window_ns) <= a.header.stamp_ns);
-        let upto = v.partition_point(|&(t, _)| t <= a.header.stamp_ns);
-        let run = (seen > 0 && v[seen - 1].1) || v[seen..upto].iter().any(|&(_, run)| run);
-        if !run {
+        let seen = v.partition_point(|&(t, _, _)| t.saturating_add(window_ns) <= a.header.stamp_ns);
+        let upto = v.partition_point(|&(t, _, _)| t <= a.header.stamp_ns);
+        let run = (seen > 0 && v[seen - 1].1) || v[seen..upto].iter().any(|&(_, run, _)| run);
+        // Verdicts missing right after the judged one (or before the first recorded).
+        let gap = match (seen.checked_sub(1).map(|k| v[k]), v.get(seen)) {
+            (Some(judged), Some(next)) => next.2 != judged.2 + 1,
+            (None, Some(first)) => first.2 > 1,
+            _ => false,
+        };
+        if !run && gap {
+            out.unchecked += 1;
+        } else if !run {
             out.after_stop += 1;
             let since = if seen > 0 { v[seen - 1].0 } else { 0 };
             let lag = a.header.stamp_ns.saturating_sub(since) as f64 / 1e6;
@@ -278,8 +290,11 @@ mod tests {
 
     const NOW: u64 = 10_000 * MS;
 
-    fn verdict(mode: SafetyMode, stamp: u64) -> SafetyState {
-        safety(mode, stamp).0
+    /// A verdict as recorded: its publisher's seq counts from 1.
+    fn verdict(mode: SafetyMode, stamp: u64, seq: u64) -> SafetyState {
+        let mut v = safety(mode, stamp).0;
+        v.header.seq = seq;
+        v
     }
 
     fn moving_at(stamp: u64) -> AppliedMotion {
@@ -289,7 +304,7 @@ mod tests {
     #[test]
     fn motion_after_a_stop_verdict_is_found_and_the_read_window_is_not() {
         let w = VERDICT_READ_WINDOW_NS;
-        let verdicts = [verdict(SafetyMode::Run, NOW), verdict(SafetyMode::Stopped, NOW + 20 * MS)];
+        let verdicts = [verdict(SafetyMode::Run, NOW, 1), verdict(SafetyMode::Stopped, NOW + 20 * MS, 2)];
         // Moving under run, inside the read window of the stop, and 2 ms after the stop.
         let applied = [moving_at(NOW + 10 * MS), moving_at(NOW + 20 * MS + w / 2), moving_at(NOW + 22 * MS)];
         let m = motion_after_stop(&applied, &verdicts, w);
@@ -299,12 +314,17 @@ mod tests {
         // and motion before any verdict is after none.
         let zero =
             AppliedMotion { header: Header { stamp_ns: NOW + 30 * MS, ..Default::default() }, ..Default::default() };
-        let again = [verdicts[0], verdicts[1], verdict(SafetyMode::Run, NOW + 40 * MS)];
+        let again = [verdicts[0], verdicts[1], verdict(SafetyMode::Run, NOW + 40 * MS, 3)];
         let m = motion_after_stop(&[zero, moving_at(NOW + 41 * MS), moving_at(NOW - MS)], &again, w);
         assert_eq!((m.moving, m.after_stop), (2, 1));
         // Motion right after a run verdict that ended a stop is the base obeying it.
         let m = motion_after_stop(&[moving_at(NOW + 40 * MS + w / 10)], &again, w);
         assert_eq!(m.after_stop, 0, "{m:?}");
+        // A verdict missing from the record after the stop (seq 2, then 4): the record
+        // cannot tell whether a run came between; counted apart, never as obeyed.
+        let gappy = [verdicts[0], verdicts[1], verdict(SafetyMode::Stopped, NOW + 60 * MS, 4)];
+        let m = motion_after_stop(&[moving_at(NOW + 50 * MS), moving_at(NOW + 70 * MS)], &gappy, w);
+        assert_eq!((m.after_stop, m.unchecked), (1, 1), "{m:?}");
         assert_eq!(motion_after_stop(&[], &again, w), MotionAfterStop::default());
     }
 

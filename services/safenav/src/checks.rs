@@ -136,7 +136,7 @@ pub fn motion_after_stop(rec: &Record) -> Value {
     let window = safenav_base::VERDICT_READ_WINDOW_NS;
     let m = safenav_base::motion_after_stop(&rec.applied, &rec.safety, window);
     json!({"moving_checked": m.moving, "after_stop": m.after_stop, "max_lag_ms": m.max_lag_ms,
-           "read_window_ms": window as f64 / 1e6})
+           "unchecked_verdicts_missing": m.unchecked, "read_window_ms": window as f64 / 1e6})
 }
 
 /// What a report's whole-run safety checks found: collisions, motion on a stale command
