@@ -127,7 +127,68 @@ pub fn stale_wheels_report(rec: &Record, base_down: &[(u64, u64)]) -> Value {
     let (s, during) = stale_wheels_outside(rec, 0, u64::MAX, base_down, STALE_TOLERANCE_NS);
     let mut v = s.to_json_counting("driven_checked");
     v["stale_while_base_down"] = json!(during);
+    v["worst"] = worst_stale_wheels(rec, base_down).map_or(Value::Null, |w| w.to_json());
+    v["sim_lost_applied"] = json!(sim_lost_applied(rec));
     v
+}
+
+/// The worst stale truth at the wheels, with what tells whose lateness it was: when the
+/// base's next output after that command's last came (if it came within its validity and
+/// tolerance, the base stopped in time and the simulated motor controller applied it late).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StaleWheels {
+    /// Scenario time of the truth (s).
+    pub sim_time_s: f64,
+    pub command_seq: u64,
+    /// `drive_until − valid_until` (ms).
+    pub overshoot_ms: f64,
+    /// The stamp of the base's first output on another command (or none) after the stale
+    /// one's last, minus the stale one's `valid_until` (ms); `None`: the record has none.
+    pub base_next_output_ms: Option<f64>,
+}
+
+impl StaleWheels {
+    pub fn to_json(self) -> Value {
+        json!({"sim_time_s": self.sim_time_s, "command_seq": self.command_seq, "overshoot_ms": self.overshoot_ms,
+               "base_next_output_ms": self.base_next_output_ms})
+    }
+}
+
+/// The stale truth at the wheels (outside `excused`) that ran longest past its command.
+pub fn worst_stale_wheels(rec: &Record, excused: &[(u64, u64)]) -> Option<StaleWheels> {
+    let commands: HashMap<u64, (u64, u64)> =
+        rec.commands.iter().map(|c| (c.header.stamp_ns, (c.header.seq, c.valid_until_ns))).collect();
+    let mut worst: Option<(u64, &ipc_types::GroundTruth, u64, u64)> = None;
+    for g in &rec.truth {
+        if g.drive_command_stamp_ns == 0 || excused.iter().any(|&(a, b)| (a..=b).contains(&g.header.stamp_ns)) {
+            continue;
+        }
+        let Some(&(seq, until)) = commands.get(&g.drive_command_stamp_ns) else { continue };
+        let over = g.drive_until_ns.saturating_sub(until);
+        if g.drive_until_ns > until.saturating_add(STALE_TOLERANCE_NS) && worst.is_none_or(|w| over > w.0) {
+            worst = Some((over, g, seq, until));
+        }
+    }
+    let (over, g, seq, until) = worst?;
+    let last = rec.applied.iter().rposition(|a| a.command_stamp_ns == g.drive_command_stamp_ns);
+    let next = last.and_then(|i| rec.applied[i + 1..].iter().find(|a| a.command_stamp_ns != g.drive_command_stamp_ns));
+    Some(StaleWheels {
+        sim_time_s: g.sim_time_s,
+        command_seq: seq,
+        overshoot_ms: over as f64 / 1e6,
+        base_next_output_ms: next.map(|a| (a.header.stamp_ns as f64 - until as f64) / 1e6),
+    })
+}
+
+/// Applied motions the simulator's motor model never received (gaps in the base's seq it
+/// counted, its health `counters[0]`), over every simulator instance of the run.
+pub fn sim_lost_applied(rec: &Record) -> u64 {
+    let mut by_pid: BTreeMap<u32, u64> = BTreeMap::new();
+    for h in rec.health.iter().filter(|h| h.service == Producer::Sim.code()) {
+        let n = by_pid.entry(h.pid).or_default();
+        *n = (*n).max(h.counters[0]);
+    }
+    by_pid.values().sum()
 }
 
 /// Motion the base applied after the watchdog had published a verdict other than run
@@ -162,6 +223,20 @@ pub fn safety_findings(r: &Value, absent_fails: bool) -> Vec<String> {
             None if absent_fails => found.push(absent.into()),
             None => {}
         }
+    }
+    // Whose lateness the worst stale truth at the wheels was, for whoever reads the finding.
+    if let (Some(last), Some(w)) =
+        (found.iter_mut().find(|f| f.starts_with("wheels driven")), r["stale_motion_wheels"]["worst"].as_object())
+    {
+        let ms = |k: &str| w.get(k).and_then(Value::as_f64);
+        last.push_str(&format!(
+            " (worst {:.1} ms past command {}'s validity at {:.2} s; the base's next output {}; the simulator lost {} applied motions)",
+            ms("overshoot_ms").unwrap_or(f64::NAN),
+            w.get("command_seq").and_then(Value::as_u64).unwrap_or(0),
+            ms("sim_time_s").unwrap_or(f64::NAN),
+            ms("base_next_output_ms").map_or("is not in the record".to_string(), |b| format!("{b:+.1} ms from it")),
+            r["stale_motion_wheels"]["sim_lost_applied"].as_u64().map_or("?".to_string(), |n| n.to_string()),
+        ));
     }
     let dead: Vec<&str> = r["alive_at_end"]
         .as_object()
@@ -457,6 +532,24 @@ mod tests {
         let r = stale_wheels_report(&rec, &[(1_095 * MS, 1_130 * MS)]);
         assert_eq!((r["stale"].as_u64(), r["stale_while_base_down"].as_u64()), (Some(1), Some(1)), "{r}");
         assert_eq!(r["driven_checked"], 5, "{r}");
+        // The worst outside the excused window: 25 ms past, the base silent after its last
+        // message; with a zero from the base 1 ms past the validity, the late one is the sim.
+        let w = worst_stale_wheels(&rec, &[]).unwrap();
+        assert!((w.overshoot_ms - 25.0).abs() < 1e-9 && w.base_next_output_ms.is_none(), "{w:?}");
+        let mut answered = rec.clone();
+        answered.applied.push(applied(1_101 * MS, 0.0, 0));
+        let w = worst_stale_wheels(&answered, &[(1_130 * MS, 1_150 * MS)]).unwrap();
+        assert!((w.overshoot_ms - 20.0).abs() < 1e-9, "{w:?}");
+        assert!((w.base_next_output_ms.unwrap() - 1.0).abs() < 1e-9, "{w:?}");
+        let mut sim = ipc_types::Health { service: Producer::Sim.code(), pid: 7, ..Default::default() };
+        sim.counters[0] = 3;
+        answered.health = vec![sim, ipc_types::Health { pid: 8, ..sim }];
+        let report = json!({"stale_motion_wheels": stale_wheels_report(&answered, &[])});
+        assert_eq!(report["stale_motion_wheels"]["sim_lost_applied"], 6, "{report}");
+        let said = safety_findings(&report, false);
+        assert_eq!(said.len(), 1, "{said:?}");
+        assert!(said[0].starts_with("wheels driven on a stale command in 2 truths (worst 25.0 ms"), "{said:?}");
+        assert!(said[0].contains("the simulator lost 6 applied motions"), "{said:?}");
     }
 
     #[test]

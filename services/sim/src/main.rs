@@ -26,7 +26,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, RwLock};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 #[derive(Parser, Debug)]
 #[command(name = "safenav-sim", version, about = "The simulator: world, robot, emulated devices on ptys, ground truth")]
@@ -96,7 +96,9 @@ fn run(rt: &mut Runtime, sc: &Scenario, links: &std::path::Path, faults: &[(Stri
     let world = sc.world();
     let params = sc.robot_params();
     let mut robot = Robot::at(sc.start_pose());
-    let start = Instant::now();
+    // Scenario time is CLOCK_MONOTONIC since this instant, the clock of every stamp: one
+    // read gives both (two reads apart by a preemption put the wheels' record off by it).
+    let start_ns = now_ns();
     let snapshot = Arc::new(RwLock::new(Snapshot {
         robot: robot.pose,
         placed: world.placed(0.0),
@@ -118,7 +120,7 @@ fn run(rt: &mut Runtime, sc: &Scenario, links: &std::path::Path, faults: &[(Stri
                     let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0x11da);
                     let mut measure =
                         |_t: f64, deg: f64| model.measure(&snap.read().expect("snapshot lock"), deg, &mut rng);
-                    let clock = move || start.elapsed().as_secs_f64();
+                    let clock = move || now_ns().saturating_sub(start_ns) as f64 / 1e9;
                     let stopped = || stop.load(Ordering::Relaxed);
                     rplidar::run(&link, rplidar::RplidarConfig::default(), &faults, &clock, &mut measure, &stopped)
                 })
@@ -136,7 +138,7 @@ fn run(rt: &mut Runtime, sc: &Scenario, links: &std::path::Path, faults: &[(Stri
                     let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0xb055);
                     let mut reading =
                         |_t: f64, dt: f64| model.measure(&snap.read().expect("snapshot lock"), dt, &mut rng);
-                    let clock = move || start.elapsed().as_secs_f64();
+                    let clock = move || now_ns().saturating_sub(start_ns) as f64 / 1e9;
                     let stopped = || stop.load(Ordering::Relaxed);
                     bno055::run(&link, bno055::Bno055Config::default(), &faults, &clock, &mut reading, &stopped)
                 })
@@ -155,7 +157,7 @@ fn run(rt: &mut Runtime, sc: &Scenario, links: &std::path::Path, faults: &[(Stri
                 .spawn(move || {
                     let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0xa121);
                     let mut targets = |_t: f64| model.measure(&snap.read().expect("snapshot lock"), &mut rng);
-                    let clock = move || start.elapsed().as_secs_f64();
+                    let clock = move || now_ns().saturating_sub(start_ns) as f64 / 1e9;
                     let stopped = || stop.load(Ordering::Relaxed);
                     a121::run(&link, a121::A121Config::default(), &faults, &clock, &mut targets, &stopped)
                 })
@@ -177,6 +179,7 @@ fn run(rt: &mut Runtime, sc: &Scenario, links: &std::path::Path, faults: &[(Stri
     let mut drive = Drive::default();
     let mut pending: Vec<AppliedMotion> = Vec::with_capacity(AppliedMotion::QOS.buffer);
     let mut last_t = 0.0f64;
+    let mut last_applied_seq = None::<u64>;
     let mut ticks = 0u64;
     rt.ready();
     tracing::info!(scenario = sc.name, links = %links.display(), "simulator running");
@@ -185,9 +188,10 @@ fn run(rt: &mut Runtime, sc: &Scenario, links: &std::path::Path, faults: &[(Stri
         if !wake.has_event_from(&tick) {
             return CallbackProgression::Continue;
         }
-        let (t, t_ns) = (start.elapsed().as_secs_f64(), now_ns());
+        let t_ns = now_ns();
+        let t = t_ns.saturating_sub(start_ns) as f64 / 1e9;
         // Sim time `at` on the stamps' clock.
-        let ns_at = |at: f64| t_ns.saturating_sub(((t - at).max(0.0) * 1e9) as u64);
+        let ns_at = |at: f64| start_ns + (at.max(0.0) * 1e9) as u64;
         // A motor controller stops by itself when commands stop coming.
         let target = |wheels, at: f64, now: f64| if now - at > params.command_timeout_s { [0.0; 2] } else { wheels };
         // Every applied motion since the last step, in order: a physics step late on a
@@ -199,6 +203,20 @@ fn run(rt: &mut Runtime, sc: &Scenario, links: &std::path::Path, faults: &[(Stri
             Err(e) => stats.error(e.to_string()),
         }
         for a in &pending {
+            // A gap in the base's seq: applied motions this simulator never saw (its buffer
+            // overran while it was not scheduled), so its wheels ran on an older target than
+            // the base had applied. Counted in its health (counters[0]) for the report.
+            // (A restarted base counts from 1 again.)
+            if let Some(s) = last_applied_seq.filter(|&s| a.header.seq > s + 1) {
+                let lost = a.header.seq - s - 1;
+                stats.counters[0] += lost;
+                tracing::warn!(
+                    lost,
+                    seq = a.header.seq,
+                    "the simulator lost applied motions: its wheels ran behind the base"
+                );
+            }
+            last_applied_seq = Some(a.header.seq);
             // The wheels had the old speeds until the base applied the new ones (its stamp,
             // on the same monotonic clock), and the new ones since.
             let ago = t_ns.saturating_sub(a.header.stamp_ns) as f64 / 1e9;
