@@ -59,6 +59,12 @@ impl TestDomain {
     }
 
     pub fn spawn_env(&self, bin: &Path, args: &[&str], env: &[(&str, &str)]) -> Child {
+        self.spawn_to(bin, args, env, None)
+    }
+
+    /// [`Self::spawn_env`] with stderr going to `stderr` instead of a file (then
+    /// [`Child::stderr`] reads empty).
+    pub fn spawn_to(&self, bin: &Path, args: &[&str], env: &[(&str, &str)], stderr_to: Option<Stdio>) -> Child {
         static NEXT: AtomicU32 = AtomicU32::new(0);
         let tag = format!(
             "{}-{}",
@@ -75,7 +81,7 @@ impl TestDomain {
             .env_remove("JOURNAL_STREAM")
             .stdin(Stdio::null())
             .stdout(File::create(&stdout).expect("stdout file"))
-            .stderr(File::create(&stderr).expect("stderr file"));
+            .stderr(stderr_to.unwrap_or_else(|| File::create(&stderr).expect("stderr file").into()));
         for (k, v) in env {
             cmd.env(k, v);
         }

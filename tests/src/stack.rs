@@ -23,6 +23,11 @@ pub struct Stack {
 impl Stack {
     /// Watchdog, base, sensors and EKF stand-ins; no NMPC yet.
     pub fn start() -> Self {
+        Self::start_with_base_stderr(None)
+    }
+
+    /// [`Self::start`] with the base's stderr going to `base_stderr`.
+    pub fn start_with_base_stderr(base_stderr: Option<std::process::Stdio>) -> Self {
         let domain = TestDomain::new();
         let standin = bin("standin");
         let publish = |name: &str, topic: &str, rate: &str| {
@@ -33,7 +38,7 @@ impl Stack {
         let radar = publish("radar", "radar", "10");
         let ekf = publish("ekf", "state", "10");
         let watchdog = domain.spawn(&bin("safenav-watchdog"), &[]);
-        let base = domain.spawn(&bin("safenav-base"), &[]);
+        let base = domain.spawn_to(&bin("safenav-base"), &[], &[], base_stderr);
         Self { domain, watchdog, base, imu, lidar, radar, ekf }
     }
 

@@ -212,3 +212,24 @@ fn tail(s: &str) -> String {
     let lines: Vec<&str> = s.lines().collect();
     lines[lines.len().saturating_sub(8)..].join("\n")
 }
+
+/// A service writes its log lines from a worker thread (never blocking the one that logs):
+/// its last lines still reach its log when it exits, and under systemd (`JOURNAL_STREAM`)
+/// every line starts with the syslog priority journald reads from it.
+#[test]
+fn service_logs_reach_the_log_at_exit_with_their_journal_priority() {
+    let d = TestDomain::new();
+    let mut base = d.spawn_env(&bin("safenav-base"), &[], &[("JOURNAL_STREAM", "8:1234")]);
+    assert!(base.wait_stderr(T, |e| e.contains("zero applied")), "{}", base.stderr());
+    base.signal(libc::SIGTERM);
+    let status = base.wait_timeout(T).expect("the base exits on SIGTERM");
+    assert!(status.success(), "{status:?}");
+    let log = base.stderr();
+    let lines: Vec<&str> = log.lines().collect();
+    assert!(lines.iter().all(|l| l.starts_with('<') && l[1..].starts_with(|c: char| c.is_ascii_digit())), "{log}");
+    assert!(lines.iter().any(|l| l.starts_with("<6>") && l.contains("base running")), "{log}");
+    assert!(lines.last().is_some_and(|l| l.contains("stopped by signal")), "the last line is lost: {log}");
+    // No watchdog here: the base's gate says so, as a warning.
+    assert!(lines.iter().any(|l| l.starts_with("<4>") && l.contains("zero applied")), "{log}");
+    assert!(lines.iter().all(|l| !l.contains(" WARN ") || l.starts_with("<4>")), "{log}");
+}

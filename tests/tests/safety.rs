@@ -112,6 +112,57 @@ fn sigstop_of_the_nmpc_stops_and_sigcont_resumes_after_fresh_commands() {
     }
 }
 
+/// A pipe nobody reads, filled to the brim: every further write to it blocks (the reader is
+/// kept, so writes block rather than fail).
+fn stuck_pipe() -> (std::io::PipeReader, std::io::PipeWriter) {
+    use std::io::Write;
+    use std::os::fd::AsRawFd;
+    let (reader, mut writer) = std::io::pipe().unwrap();
+    let fd = writer.as_raw_fd();
+    // SAFETY: fcntl on a pipe end this function owns.
+    let flags = unsafe { libc::fcntl(fd, libc::F_GETFL) };
+    assert!(unsafe { libc::fcntl(fd, libc::F_SETFL, flags | libc::O_NONBLOCK) } == 0);
+    let chunk = [b'#'; 4096];
+    let mut filled = 0;
+    loop {
+        match writer.write(&chunk) {
+            Ok(n) => filled += n,
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
+            Err(e) => panic!("filling the pipe: {e}"),
+        }
+    }
+    assert!(filled > 0 && unsafe { libc::fcntl(fd, libc::F_SETFL, flags) } == 0);
+    (reader, writer)
+}
+
+#[test]
+fn a_base_whose_log_output_is_stuck_still_drives_and_stops_in_time() {
+    let _s = serial();
+    // Its stderr a full pipe, as when the journal or a log's disk falls behind: a base that
+    // wrote its own log lines would block in the first one (before it is ready) and, later,
+    // in the one it writes as it stops the wheels.
+    let (_reader, writer) = stuck_pipe();
+    let stack = Stack::start_with_base_stderr(Some(writer.into()));
+    let mut o = stack.observer();
+    let nmpc = stack.nmpc(&[]);
+    for round in 0..3 {
+        assert!(o.until_moving(UP), "round {round}: the base never applied a command");
+        std::thread::sleep(Duration::from_millis(150));
+        let fault = now_ns();
+        nmpc.signal(libc::SIGSTOP);
+        assert!(o.until(UP, |o| o.applied_log.iter().any(|a| a.header.stamp_ns > fault && !is_moving(a))));
+        nmpc.signal(libc::SIGCONT);
+        let (last_cmd, zero) = stop_after(&o, fault);
+        println!("round {round}: zero {:.1} ms after the last command", (zero - last_cmd) as f64 / 1e6);
+        assert!(
+            zero - last_cmd <= STOP_BUDGET_NS,
+            "zero {:.1} ms after the last command",
+            (zero - last_cmd) as f64 / 1e6
+        );
+        o.clear();
+    }
+}
+
 #[test]
 fn a_late_nmpc_stops_the_robot() {
     let _s = serial();

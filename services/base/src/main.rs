@@ -116,11 +116,12 @@ fn run(rt: &mut Runtime, cfg: &BaseConfig) -> Result<Exit, IpcError> {
         }
         let m = gate(&wheels.cfg, &inputs, now_ns());
         if m != last || periodic {
+            let first = m.command_seq != last.command_seq || m.gate != last.gate;
+            wheels.apply(&m, inputs.command.as_ref().filter(|_| first), stats);
+            // The wheels first, then the log.
             if m.gate != last.gate {
                 log_gate_change(&last, &m, stats);
             }
-            let first = m.command_seq != last.command_seq || m.gate != last.gate;
-            wheels.apply(&m, inputs.command.as_ref().filter(|_| first), stats);
             last = m;
         }
         CallbackProgression::Continue

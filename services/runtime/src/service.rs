@@ -186,7 +186,7 @@ impl Runtime {
     }
 
     pub fn start_named(producer: Producer, name: &str, args: &CommonArgs) -> Result<Self, StartError> {
-        logging::init(name, args.log.as_deref());
+        logging::init(name, args.log.as_deref(), logging::Output::Queued);
         let shutdown = std::rc::Rc::new(Shutdown::install().map_err(StartError::Signals)?);
         let domain = Domain::new(&args.domain)?;
         let ipc = Ipc::open(name, &domain)?;

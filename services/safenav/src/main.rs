@@ -163,7 +163,7 @@ fn main() -> ExitCode {
     {
         args.domain = Some(cli.domain.clone());
     }
-    safenav_runtime::logging::init("safenav", Some(&cli.log));
+    safenav_runtime::logging::init("safenav", Some(&cli.log), safenav_runtime::logging::Output::Direct);
     let code = match run(cli) {
         Ok(code) => code,
         Err(e) => {

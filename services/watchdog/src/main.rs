@@ -170,10 +170,8 @@ fn run(rt: &mut Runtime, cfg: WatchdogConfig) -> Result<Exit, IpcError> {
             publish_now = true;
         }
         let now = now_ns();
-        if let Some(t) = wd.evaluate(now) {
-            log_transition(&t, &wd.safety_state(now));
-            publish_now = true;
-        }
+        let transition = wd.evaluate(now);
+        publish_now |= transition.is_some();
         stats.counters = wd.counters;
         stats.state = Some(if wd.mode() == SafetyMode::Run {
             ipc_types::HealthState::Ok
@@ -184,6 +182,10 @@ fn run(rt: &mut Runtime, cfg: WatchdogConfig) -> Result<Exit, IpcError> {
             publish(&mut safety, &wd, last_command);
             // Only a verdict right after a command is that command's hop.
             last_command = (0, 0);
+        }
+        // The verdict first, then the log.
+        if let Some(t) = transition {
+            log_transition(&t, &wd.safety_state(now));
         }
         CallbackProgression::Continue
     })
