@@ -658,9 +658,14 @@ pub fn markdown(results: &[RunResult], wall_s: f64) -> String {
             );
         }
     }
-    s += "\nRun folders:\n";
+    s += "\nRun folders (and which of the safety chain ran under SCHED_FIFO):\n";
     for r in results {
-        s += &format!("- {}: {}\n", r.name, r.out.display());
+        let names = |k: &str| {
+            let v: Vec<&str> =
+                r.report["realtime"][k].as_array().into_iter().flatten().filter_map(Value::as_str).collect();
+            if v.is_empty() { "none".to_string() } else { v.join(", ") }
+        };
+        s += &format!("- {}: {} (real-time: {} of {})\n", r.name, r.out.display(), names("granted"), names("wanted"));
     }
     s
 }
