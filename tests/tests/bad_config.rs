@@ -146,6 +146,27 @@ fn a_run_refuses_a_timeout_that_never_ends() {
     }
 }
 
+#[test]
+fn an_output_folder_that_cannot_be_made_is_named_with_exit_73() {
+    let d = TestDomain::new();
+    let file = d.dir().join("a-file");
+    std::fs::write(&file, "not a folder").unwrap();
+    let out = file.join("run");
+    let runs: [&[&str]; 3] = [
+        &["run", "--fast", "--scenario", "straight", "--timeout", "5"],
+        &["faults", "--fault", "kill:ekf", "--headless"],
+        &["consistency", "--runs", "2", "--headless"],
+    ];
+    for args in runs {
+        let mut args = args.to_vec();
+        args.extend(["--out", out.to_str().unwrap()]);
+        let (status, _, stderr) = d.run(&bin("safenav"), &args, Duration::from_secs(60));
+        assert_eq!(status.code(), Some(exit::CANTCREAT), "{args:?}: {stderr}");
+        assert!(stderr.contains(out.to_str().unwrap()), "{args:?} does not name the path: {stderr}");
+    }
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "not a folder");
+}
+
 /// The check above can fail: the same service with its shipped config starts, and its
 /// iceoryx2 files appear under the domain's prefix.
 #[test]

@@ -41,6 +41,8 @@ pub mod exit {
     pub const DATA: i32 = 65;
     /// A required service or device is unavailable (IPC could not be set up, device gone).
     pub const UNAVAILABLE: i32 = 69;
+    /// An output file or folder could not be made (named on stderr).
+    pub const CANTCREAT: i32 = 73;
     /// An internal error: a bug.
     pub const SOFTWARE: i32 = 70;
     /// Configuration file missing, malformed or invalid.

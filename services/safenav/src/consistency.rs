@@ -259,17 +259,18 @@ pub fn run(args: &ConsistencyArgs) -> Result<i32, Box<dyn std::error::Error>> {
     };
     let seeds = [args.first_seed, args.first_seed + args.runs as u64 - 1];
     let jobs = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
+    // The output folder first: one that cannot be made is refused before minutes of runs.
+    let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/consistency-{}-{stamp}", sc.name)));
+    crate::output::create_dir(&out)?;
     let runs = simulate_seeds(&sc, ekf.as_ref(), limit, seeds[0], args.runs, jobs, !args.headless)?;
     let Some(mc) = monte_carlo(&runs) else {
         eprintln!("safenav: the runs share no estimate to compare (did any run start?)");
         return Ok(exit::FAILURE);
     };
-    let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/consistency-{}-{stamp}", sc.name)));
-    std::fs::create_dir_all(&out).map_err(|e| format!("{}: {e}", out.display()))?;
     let report = mc.to_json(&sc.name, seeds);
-    write(&out.join("consistency.json"), &serde_json::to_string_pretty(&report)?)?;
-    write(&out.join("consistency.md"), &mc.markdown(&sc.name, seeds))?;
+    crate::output::write(&out.join("consistency.json"), serde_json::to_string_pretty(&report)?)?;
+    crate::output::write(&out.join("consistency.md"), mc.markdown(&sc.name, seeds))?;
     if let Err(e) = crate::plots::monte_carlo_nees(&mc, STEP_NS as f64 / 1e9, &out.join("nees_mc.png")) {
         tracing::warn!("nees_mc.png not drawn: {e}");
     }
@@ -303,10 +304,6 @@ pub fn for_report(sc: &Scenario, runs: usize, out: &Path) -> serde_json::Value {
         Err(e) => tracing::warn!("nees_mc.png not drawn: {e}"),
     }
     v
-}
-
-fn write(path: &Path, text: &str) -> Result<(), String> {
-    std::fs::write(path, text).map_err(|e| format!("{}: {e}", path.display()))
 }
 
 /// The scenario under `count` seeds from `first`, `jobs` at a time; each run's samples.

@@ -740,7 +740,7 @@ impl MatrixRun<'_> {
             Some(s) => s.clone(),
             None => {
                 let path = self.out.join(format!("laps-{}.toml", planned.name));
-                std::fs::write(&path, laps_scenario(planned.duration_s))?;
+                crate::output::write(&path, laps_scenario(planned.duration_s))?;
                 path.to_string_lossy().into_owned()
             }
         };
@@ -801,7 +801,7 @@ pub fn run(args: &FaultsArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::e
     }
     let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/faults-{stamp}")));
-    std::fs::create_dir_all(&out)?;
+    crate::output::create_dir(&out)?;
     let quiet = args.json || args.headless;
     let total: f64 = runs.iter().map(|r| r.duration_s).sum();
     tracing::info!(
@@ -880,8 +880,8 @@ pub fn run(args: &FaultsArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::e
     }
     let mut js = to_json(&results, wall_s, ok);
     js["untested_after_retries"] = json!(never_tested);
-    std::fs::write(out.join("faults.md"), &md)?;
-    std::fs::write(out.join("faults.json"), serde_json::to_string_pretty(&js)?)?;
+    crate::output::write(&out.join("faults.md"), &md)?;
+    crate::output::write(&out.join("faults.json"), serde_json::to_string_pretty(&js)?)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&js)?);
     } else {

@@ -21,6 +21,7 @@ mod inject;
 mod json;
 mod latency;
 mod nmpc_config;
+mod output;
 mod plots;
 mod record;
 mod recording;
@@ -168,7 +169,7 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(e) => {
             eprintln!("safenav: {e}");
-            exit::UNAVAILABLE
+            if e.downcast_ref::<output::OutputError>().is_some() { exit::CANTCREAT } else { exit::UNAVAILABLE }
         }
     };
     ExitCode::from(code as u8)

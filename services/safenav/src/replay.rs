@@ -194,7 +194,7 @@ pub fn run(args: &ReplayArgs) -> Result<i32, Box<dyn std::error::Error>> {
     let mut outcome = outcome_of(&sc, &replayed.record);
     outcome.duration_s = started.elapsed().as_secs_f64();
     let out = args.out.clone().unwrap_or_else(|| args.run_dir.join("replay"));
-    std::fs::create_dir_all(&out)?;
+    crate::output::create_dir(&out)?;
     let mut report = crate::run::build_report(&sc, &replayed.record, &outcome, &Default::default(), &[]);
     report["replay_of"] = json!(args.run_dir.display().to_string());
     report["agreement_with_the_run"] = replayed.agreement;
@@ -205,8 +205,8 @@ pub fn run(args: &ReplayArgs) -> Result<i32, Box<dyn std::error::Error>> {
 }
 
 /// Where a run folder keeps the scenario it ran, for replay.
-pub fn save_scenario(from: &Path, run_dir: &Path) -> std::io::Result<()> {
-    std::fs::copy(from, run_dir.join("scenario.toml")).map(|_| ())
+pub fn save_scenario(from: &Path, run_dir: &Path) -> Result<(), crate::output::OutputError> {
+    crate::output::copy(from, &run_dir.join("scenario.toml"))
 }
 
 #[cfg(test)]

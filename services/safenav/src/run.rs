@@ -243,7 +243,7 @@ pub fn execute(args: &RunArgs, shutdown: &Shutdown) -> Result<Executed, Box<dyn 
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/{}-{stamp}", scenario.name)));
     let (logs, cfg_dir, dev) = (out.join("logs"), out.join("config"), out.join("dev"));
     for d in [&logs, &cfg_dir, &dev] {
-        std::fs::create_dir_all(d)?;
+        crate::output::create_dir(d)?;
     }
     crate::replay::save_scenario(&scenario_path, &out)?;
     if args.fast {
@@ -372,9 +372,11 @@ fn exit_code(report: &serde_json::Value, outcome: &Outcome) -> i32 {
 }
 
 /// report.json and report.md into the run folder.
-pub(crate) fn write_report(out: &Path, report: &serde_json::Value) -> std::io::Result<()> {
-    std::fs::write(out.join("report.json"), serde_json::to_string_pretty(report)?)?;
-    std::fs::write(out.join("report.md"), report_markdown(report))
+pub(crate) fn write_report(out: &Path, report: &serde_json::Value) -> Result<(), crate::output::OutputError> {
+    // A serde_json::Value always serialises.
+    let json = serde_json::to_string_pretty(report).unwrap_or_default();
+    crate::output::write(&out.join("report.json"), json)?;
+    crate::output::write(&out.join("report.md"), report_markdown(report))
 }
 
 /// One of report.json and report.md to stdout.
@@ -482,19 +484,19 @@ struct Configs {
 
 /// Per-run service configs: start pose and goal come from the scenario, and the drivers'
 /// blind sector and radar mounting from its `[sensors]`.
-fn write_configs(sc: &Scenario, dir: &Path) -> std::io::Result<Configs> {
+fn write_configs(sc: &Scenario, dir: &Path) -> Result<Configs, crate::output::OutputError> {
     let ekf = dir.join("ekf.toml");
     // A restarted EKF resumes from here; a reused run folder must not hand it a pose of
     // an earlier run.
     let resume = dir.join("ekf-pose.json");
     let _ = std::fs::remove_file(&resume);
-    std::fs::write(&ekf, format!("resume_file = {:?}\n{}", resume.to_string_lossy(), sim_ekf_toml(sc)))?;
+    crate::output::write(&ekf, format!("resume_file = {:?}\n{}", resume.to_string_lossy(), sim_ekf_toml(sc)))?;
     let nmpc = dir.join("nmpc.toml");
-    std::fs::write(&nmpc, crate::nmpc_config::for_scenario(sc))?;
+    crate::output::write(&nmpc, crate::nmpc_config::for_scenario(sc))?;
     let (rplidar_text, a121_text) = sc.driver_configs();
     let (rplidar, a121) = (dir.join("rplidar.toml"), dir.join("a121.toml"));
-    std::fs::write(&rplidar, rplidar_text)?;
-    std::fs::write(&a121, a121_text)?;
+    crate::output::write(&rplidar, rplidar_text)?;
+    crate::output::write(&a121, a121_text)?;
     let p = |p: PathBuf| p.to_string_lossy().into_owned();
     Ok(Configs { ekf: p(ekf), nmpc: p(nmpc), rplidar: p(rplidar), a121: p(a121) })
 }
