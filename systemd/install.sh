@@ -80,6 +80,16 @@ done
 case "$PREFIX" in /*) ;; *) echo "install.sh: --prefix must be absolute" >&2; exit 2 ;; esac
 BINDIR=${BINDIR:-$PREFIX/bin}
 case "$BINDIR" in /*) ;; *) echo "install.sh: --bindir must be absolute" >&2; exit 2 ;; esac
+# PREFIX and BINDIR go into the units (ExecStart=, Documentation=) through sed. A space, a
+# '%' (a unit specifier), a quote, a backslash, or sed's '&' and '|' would not survive that
+# literally: such a path is refused here, before anything is touched.
+for opt in "--prefix=$PREFIX" "--bindir=$BINDIR"; do
+  case "${opt#*=}" in
+    *[!A-Za-z0-9._/+-]*)
+      echo "install.sh: ${opt%%=*} '${opt#*=}' has a character a systemd unit cannot hold literally (allowed: letters, digits and . _ / + -)" >&2
+      exit 2 ;;
+  esac
+done
 if [ -n "$ROOT" ]; then
   [ -d "$ROOT" ] || { echo "install.sh: --root $ROOT is not a directory" >&2; exit 2; }
   ROOT=$(cd "$ROOT" && pwd)
@@ -110,7 +120,16 @@ act() {
   CHANGES=$((CHANGES + 1))
   if [ "$DRY" = 1 ]; then say "would: $*"; else say "+ $*"; "$@"; fi
 }
-record() { NEW_MANIFEST+=("$1"); }
+# Each record reaches the manifest on disk before what it names is made (once the manifest
+# exists: see "manifest first" below), so an install that fails half-way leaves one that
+# --uninstall follows.
+MANIFEST_LIVE=0
+record() {
+  NEW_MANIFEST+=("$1")
+  if [ "$MANIFEST_LIVE" = 1 ] && ! grep -qxF -- "$1" "$ROOT$MANIFEST"; then
+    printf '%s\n' "$1" >> "$ROOT$MANIFEST"
+  fi
+}
 is_host() { [ -z "$ROOT" ]; }
 systemd_running() { [ -d /run/systemd/system ]; }
 
@@ -121,9 +140,9 @@ make_dir() {
   p=$d
   while [ ! -d "$ROOT$p" ] && [ -z "${MADE[$p]:-}" ]; do missing=("$p" "${missing[@]}"); p=$(dirname "$p"); done
   for p in "${missing[@]}"; do
+    record "d $p"
     act mkdir -m 0755 "$ROOT$p"
     MADE[$p]=1
-    record "d $p"
   done
 }
 
@@ -131,13 +150,13 @@ make_dir() {
 install_file() {
   local src=$1 dst=$2 mode=$3
   make_dir "$(dirname "$dst")"
+  record "f $dst"
   if [ -f "$ROOT$dst" ] && cmp -s "$src" "$ROOT$dst" && [ "$(stat -c %a "$ROOT$dst")" = "$mode" ]; then
     say "unchanged $dst"
   else
     act install -m "$mode" "$src" "$ROOT$dst"
     case "$dst" in "$UNITDIR"/*) UNITS_CHANGED=1 ;; "$RULES") RULES_CHANGED=1 ;; esac
   fi
-  record "f $dst"
 }
 
 # --- the manifest of a previous install -------------------------------------------------
@@ -210,6 +229,15 @@ for b in $BINARIES; do
     exit 1
   fi
 done
+
+# --- manifest first: it exists, with what earlier installs made, before the first copy ----
+make_dir "$SHARE"
+if [ "$DRY" = 0 ]; then
+  if [ ! -f "$ROOT$MANIFEST" ]; then act install -m 644 /dev/null "$ROOT$MANIFEST"; fi
+  MANIFEST_LIVE=1
+  for line in "${NEW_MANIFEST[@]}" "f $MANIFEST"; do record "$line"; done
+fi
+
 for b in $BINARIES; do install_file "$FROM/$b" "$BINDIR/$b" 755; done
 
 # --- units (@BINDIR@ and the doc path substituted), sysusers, tmpfiles, udev -------------

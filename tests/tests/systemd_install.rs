@@ -275,3 +275,54 @@ fn help_and_bad_options() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("is missing"));
     assert!(snapshot(empty.path()).is_empty());
 }
+
+/// A path the units cannot hold literally (sed's `&` and `|`, a space, a unit's `%`
+/// specifier) is refused before anything is touched.
+#[test]
+fn a_path_the_units_cannot_hold_is_refused_before_anything_is_touched() {
+    let script = repo().join("systemd/install.sh");
+    for (opt, path) in
+        [("--bindir", "/opt/a&b"), ("--bindir", "/opt/a|b"), ("--prefix", "/opt/my safenav"), ("--bindir", "/opt/%h")]
+    {
+        let root = populated_root();
+        let before = snapshot(root.path());
+        let out = Command::new(&script)
+            .args(["--root"])
+            .arg(root.path())
+            .args([opt, path, "--from"])
+            .arg(debug_dir())
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{opt} {path:?}: {stderr}");
+        assert!(stderr.contains(opt) && stderr.contains(path), "{opt} {path:?} not named: {stderr}");
+        assert_eq!(snapshot(root.path()), before, "{opt} {path:?} touched the root");
+    }
+}
+
+/// An install that fails half-way (here: the udev rules' folder is a file) has already
+/// written its manifest, naming what it copied: `--uninstall` removes exactly that.
+#[test]
+fn an_install_that_fails_half_way_can_be_uninstalled() {
+    let bins = Bins::copy();
+    let root = populated_root();
+    let before = snapshot(root.path());
+    std::fs::create_dir_all(root.path().join("etc/udev")).unwrap();
+    std::fs::write(root.path().join("etc/udev/rules.d"), "in the way\n").unwrap();
+    let out = Command::new(repo().join("systemd/install.sh"))
+        .arg("--root")
+        .arg(root.path())
+        .args(bins.args())
+        .output()
+        .unwrap();
+    assert!(!out.status.success(), "the install should fail: {}", String::from_utf8_lossy(&out.stdout));
+    let manifest = std::fs::read_to_string(root.path().join("usr/local/share/safenav/manifest")).unwrap();
+    for b in BINARIES {
+        assert!(root.path().join("usr/local/bin").join(b).exists(), "{b} not copied before the failure");
+        assert!(manifest.lines().any(|l| l == format!("f /usr/local/bin/{b}")), "{b} not in the manifest:\n{manifest}");
+    }
+    std::fs::remove_file(root.path().join("etc/udev/rules.d")).unwrap();
+    std::fs::remove_dir(root.path().join("etc/udev")).unwrap();
+    install(root.path(), &["--uninstall"]);
+    assert_eq!(snapshot(root.path()), before, "the uninstall left something of the failed install");
+}
