@@ -2,7 +2,10 @@
 //! times, SYS_TRIGGER reset with its boot time, UNIT_SEL honoured in the data registers,
 //! every status code, and the real quirks: the first frame after power-up is lost, reads
 //! now and then answer BUS_OVER_RUN, a reset is not acknowledged, and a frame whose bytes
-//! are spaced too far apart ends in RECEIVE_CHARACTER_TIMEOUT.
+//! are spaced too far apart ends in RECEIVE_CHARACTER_TIMEOUT. Each quirk is a field of
+//! [`Bno055Config`]. The lost frame is a power-on quirk only: a client that resets the chip,
+//! waits out the boot and writes its power mode (as common UART libraries do) gets that
+//! write acknowledged, as from a real chip.
 
 use super::{DeviceLink, Fault, FaultKind, active};
 use crate::sensors::ImuReading;
@@ -22,6 +25,10 @@ pub struct Bno055Config {
     pub overrun_probability: f64,
     /// Longest gap between two bytes of one frame (s).
     pub inter_byte_timeout_s: f64,
+    /// The first frame after power-up is lost (the chip's UART wakes on it).
+    pub lose_first_frame_after_power_on: bool,
+    /// The same after each RST_SYS (off: a real chip answers the first write after a reset).
+    pub lose_first_frame_after_reset: bool,
     pub baud: u32,
     pub seed: u64,
 }
@@ -34,6 +41,8 @@ impl Default for Bno055Config {
             any_to_config_s: 0.019,
             overrun_probability: 0.01,
             inter_byte_timeout_s: 0.02,
+            lose_first_frame_after_power_on: true,
+            lose_first_frame_after_reset: false,
             baud: 115_200,
             seed: 55,
         }
@@ -78,9 +87,11 @@ impl Device {
             failing: false,
         };
         d.reset(now);
+        d.lose_next_frame = d.cfg.lose_first_frame_after_power_on;
         d
     }
 
+    /// RST_SYS (and power-on): registers to their defaults, booting for `boot_s`.
     fn reset(&mut self, now: f64) {
         let mut p0 = [0u8; 128];
         p0[0x00] = p::CHIP_ID;
@@ -102,7 +113,7 @@ impl Device {
         self.out.clear();
         self.pending_mode = None;
         self.booting_until = now + self.cfg.boot_s;
-        self.lose_next_frame = true;
+        self.lose_next_frame = self.cfg.lose_first_frame_after_reset;
     }
 
     fn page(&self) -> usize {
@@ -341,6 +352,28 @@ mod tests {
         assert_eq!(s, [p::SYS_FUSION_RUNNING]);
     }
 
+    /// What a common UART client library does at start: reset, wait the 650 ms boot, set
+    /// the power mode. A real chip acknowledges that write; the lost frame is power-on only
+    /// (and, configured so, after a reset too).
+    #[test]
+    fn a_client_that_resets_waits_and_writes_the_power_mode_is_acknowledged() {
+        let mut d = Device::new(quiet(), 0.0);
+        d.input(&encode_write(reg::PAGE_ID, &[0]), 0.7); // the power-on frame, lost
+        d.take(usize::MAX);
+        assert_eq!(answer(&mut d, &encode_write(reg::SYS_TRIGGER, &[p::RST_SYS]), 0.8, None), None);
+        let power_mode = encode_write(reg::PWR_MODE, &[0x00]);
+        assert_eq!(answer(&mut d, &power_mode, 1.46, None), Some(Response::Status(Status::WriteSuccess)));
+        let lossy = Bno055Config { lose_first_frame_after_reset: true, ..quiet() };
+        let mut d = Device::new(lossy, 0.0);
+        d.input(&encode_write(reg::PAGE_ID, &[0]), 0.7);
+        d.take(usize::MAX);
+        d.input(&encode_write(reg::SYS_TRIGGER, &[p::RST_SYS]), 0.8);
+        assert_eq!(answer(&mut d, &power_mode, 1.46, None), None, "configured to lose it");
+        let quirkless = Bno055Config { lose_first_frame_after_power_on: false, ..quiet() };
+        let mut d = Device::new(quirkless, 0.0);
+        assert_eq!(answer(&mut d, &power_mode, 0.7, None), Some(Response::Status(Status::WriteSuccess)));
+    }
+
     #[test]
     fn reset_is_not_acknowledged_and_errors_have_codes() {
         let mut d = Device::new(quiet(), 0.0);
@@ -348,8 +381,6 @@ mod tests {
         d.take(usize::MAX);
         assert_eq!(answer(&mut d, &encode_write(reg::SYS_TRIGGER, &[p::RST_SYS]), 0.8, None), None);
         assert_eq!(answer(&mut d, &encode_read(reg::CHIP_ID, 1), 1.0, Some(1)), None, "booting after reset");
-        d.input(&encode_read(reg::CHIP_ID, 1), 1.5); // lost
-        d.take(usize::MAX);
         assert_eq!(answer(&mut d, &[0x55], 1.6, None), Some(Response::Status(Status::WrongStartByte)));
         assert_eq!(
             answer(&mut d, &encode_read(0x70, 32), 1.6, Some(32)),
