@@ -166,7 +166,7 @@ impl Device {
     }
 
     fn respond(&mut self, r: Response) {
-        self.out.extend(r.encode());
+        super::enqueue(&mut self.out, r.encode());
     }
 
     fn error(&mut self, message: impl Into<String>) {
@@ -303,7 +303,7 @@ impl Device {
             stream.delayed = false;
             let bytes = Response::Result { info: vec![vec![info]], payload: encode_iq(&iq) }.encode();
             self.last_frame_bytes = bytes.len();
-            self.out.extend(bytes);
+            super::enqueue(&mut self.out, bytes);
         }
         self.stream = Some(stream);
     }
@@ -405,6 +405,20 @@ mod tests {
         d.input(&Command::StartStreaming.encode(), 0.0);
         d.take(usize::MAX);
         d
+    }
+
+    #[test]
+    fn a_client_that_floods_commands_and_never_reads_gets_answers_dropped_not_memory_grown() {
+        let mut d = Device::new(A121Config::default());
+        let ask = Command::GetSystemInfo.encode();
+        for _ in 0..20_000 {
+            d.input(&ask, 0.0);
+        }
+        assert!(d.pending() <= super::super::OUT_QUEUE_CAP, "{} bytes queued", d.pending());
+        assert!(d.pending() > super::super::OUT_QUEUE_CAP / 2, "answers queued up to the cap");
+        let mut fresh = Device::new(A121Config::default());
+        fresh.input(&ask, 0.0);
+        assert_eq!(d.pending() % fresh.pending(), 0, "whole answers only: {} bytes", d.pending());
     }
 
     #[test]

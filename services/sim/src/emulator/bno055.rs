@@ -125,7 +125,7 @@ impl Device {
     }
 
     fn status(&mut self, s: Status) {
-        self.out.extend([p::STATUS, s.code()]);
+        super::enqueue(&mut self.out, [p::STATUS, s.code()]);
     }
 
     pub fn input(&mut self, bytes: &[u8], now: f64) {
@@ -166,9 +166,8 @@ impl Device {
                 }
                 let page = self.page();
                 let data = &self.pages[page][register as usize..register as usize + len as usize];
-                self.out.push_back(p::READ_OK);
-                self.out.push_back(len);
-                self.out.extend(data.iter().copied());
+                let answer: Vec<u8> = [p::READ_OK, len].into_iter().chain(data.iter().copied()).collect();
+                super::enqueue(&mut self.out, answer);
             }
             Frame::Write { register, data } => self.write(register, &data, now),
         }
@@ -350,6 +349,21 @@ mod tests {
         assert!((burst.accel_mps2[2] - 9.81).abs() < 0.01 && (burst.gyro_radps[2] - 0.3).abs() < 0.002);
         let Some(Response::Data(s)) = answer(&mut d, &encode_read(reg::SYS_STATUS, 1), 0.77, Some(1)) else { panic!() };
         assert_eq!(s, [p::SYS_FUSION_RUNNING]);
+    }
+
+    #[test]
+    fn a_client_that_floods_reads_and_never_reads_back_gets_answers_dropped_not_memory_grown() {
+        let mut d = Device::new(quiet(), 0.0);
+        d.input(&encode_write(reg::PAGE_ID, &[0]), 0.7); // the power-on frame, lost
+        for _ in 0..100_000 {
+            d.input(&encode_read(reg::CHIP_ID, 1), 0.8);
+        }
+        assert!(
+            d.pending() <= super::super::OUT_QUEUE_CAP && d.pending() > super::super::OUT_QUEUE_CAP / 2,
+            "{}",
+            d.pending()
+        );
+        assert_eq!(d.pending() % 3, 0, "whole 3-byte answers only: {}", d.pending());
     }
 
     /// What a common UART client library does at start: reset, wait the 650 ms boot, set

@@ -169,6 +169,25 @@ impl Drop for PtyLink {
     }
 }
 
+/// The most bytes a device holds for its client (64 KiB). A real device's transmit buffer
+/// is far smaller; a client that floods commands and never reads makes it drop answers.
+/// An emulator drops each answer that would pass this, whole, so its memory stays bounded.
+pub const OUT_QUEUE_CAP: usize = 64 * 1024;
+
+/// Appends `bytes` to a device's output unless that would pass [`OUT_QUEUE_CAP`]; false:
+/// dropped.
+pub fn enqueue(
+    out: &mut std::collections::VecDeque<u8>,
+    bytes: impl IntoIterator<Item = u8, IntoIter: ExactSizeIterator>,
+) -> bool {
+    let bytes = bytes.into_iter();
+    if out.len() + bytes.len() > OUT_QUEUE_CAP {
+        return false;
+    }
+    out.extend(bytes);
+    true
+}
+
 /// Bytes the link may carry in `dt_s` seconds at `baud` (8N1: 10 bits a byte).
 pub fn byte_budget(baud: u32, dt_s: f64) -> f64 {
     baud as f64 / 10.0 * dt_s

@@ -84,8 +84,9 @@ impl Device {
     }
 
     fn respond(&mut self, d: Descriptor, payload: &[u8]) {
-        self.out.extend(d.encode());
-        self.out.extend(payload);
+        let mut bytes = d.encode().to_vec();
+        bytes.extend_from_slice(payload);
+        super::enqueue(&mut self.out, bytes);
     }
 
     /// Bytes from the host.
@@ -192,7 +193,9 @@ impl Device {
                 self.angle_deg -= 360.0;
             }
             match self.mode {
-                Mode::Standard => self.out.extend(standard_node(angle, range, step).encode()),
+                Mode::Standard => {
+                    super::enqueue(&mut self.out, standard_node(angle, range, step).encode());
+                }
                 Mode::Express { first } => {
                     self.capsule.push((angle, range));
                     if self.capsule.len() == 32 {
@@ -206,7 +209,7 @@ impl Device {
                             start_angle_q6: (self.capsule[0].0 * 64.0).round() as u16 % (360 * 64),
                             cabins,
                         };
-                        self.out.extend(capsule.encode());
+                        super::enqueue(&mut self.out, capsule.encode());
                         self.capsule.clear();
                         self.mode = Mode::Express { first: false };
                     }
@@ -330,6 +333,21 @@ mod tests {
             assert!((n.distance_m() - want).abs() < 0.005, "{} m at {}°", n.distance_m(), n.angle_deg());
         }
         assert!(nodes.iter().filter(|n| n.start).count() >= 2);
+    }
+
+    #[test]
+    fn a_client_that_floods_commands_and_never_reads_gets_answers_dropped_not_memory_grown() {
+        let mut d = Device::new(RplidarConfig::default());
+        for _ in 0..100_000 {
+            d.input(&encode_request(cmd::GET_HEALTH, &[]), 0.1);
+        }
+        assert!(
+            d.pending() <= super::super::OUT_QUEUE_CAP && d.pending() > super::super::OUT_QUEUE_CAP / 2,
+            "{}",
+            d.pending()
+        );
+        // Whole answers only: the queue is a whole number of 10-byte health answers.
+        assert_eq!(d.pending() % 10, 0, "{}", d.pending());
     }
 
     #[test]
