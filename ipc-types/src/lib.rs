@@ -20,6 +20,7 @@
 //!
 //! Consumers call [`Validate::validate`] (and a [`SequenceCheck`]) before using a message.
 
+pub mod auth;
 pub mod coverage;
 mod messages;
 pub mod topics;

@@ -20,7 +20,9 @@ pub struct Header {
     pub trigger_stamp_ns: u64,
     /// Who produced it: a [`Producer`] code.
     pub producer: u32,
-    pub reserved: u32,
+    /// On the control topics (`command`, `safety`): the message's authentication tag, the
+    /// low 32 bits (see [`crate::auth`]); 0 elsewhere.
+    pub auth_tag: u32,
 }
 
 /// Defines a `#[repr(u32)]` code enum with a checked conversion from the raw `u32` that
@@ -385,7 +387,8 @@ pub struct ControlCommand {
     pub predicted_len: u32,
     /// A [`HaltReason`] code when `status` is Halted, else 0.
     pub halt_reason: u32,
-    pub reserved: u32,
+    /// The high 32 bits of the command's authentication tag (see [`crate::auth`]).
+    pub auth_tag_hi: u32,
     /// Predicted poses (world), `predicted[0]` = the state the solve started from.
     pub predicted: [Pose2D; MAX_PREDICTED],
 }
@@ -403,7 +406,7 @@ impl Default for ControlCommand {
             status: 0,
             predicted_len: 0,
             halt_reason: 0,
-            reserved: 0,
+            auth_tag_hi: 0,
             predicted: [Pose2D::default(); MAX_PREDICTED],
         }
     }
@@ -544,7 +547,9 @@ pub struct Health {
     /// A [`HealthState`] code.
     pub state: u32,
     pub pid: u32,
-    pub reserved: u32,
+    /// Input messages on a control topic that failed authentication (a foreign or forged
+    /// publisher), ignored; saturates.
+    pub foreign_in: u32,
     pub uptime_s: f64,
     pub loop_count: u64,
     pub messages_in: u64,
@@ -565,7 +570,7 @@ impl Default for Health {
             service: 0,
             state: 0,
             pid: 0,
-            reserved: 0,
+            foreign_in: 0,
             uptime_s: 0.0,
             loop_count: 0,
             messages_in: 0,

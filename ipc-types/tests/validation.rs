@@ -10,7 +10,7 @@ fn header() -> Header {
         source_stamp_ns: 1_000,
         trigger_stamp_ns: 0,
         producer: Producer::Test.code(),
-        reserved: 0,
+        auth_tag: 0,
     }
 }
 

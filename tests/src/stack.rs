@@ -12,6 +12,9 @@ pub const NMPC_RATE: &str = "10.2";
 
 pub struct Stack {
     pub domain: TestDomain,
+    /// The stack's control-topic keys (`--keys` of the watchdog, the base and the NMPC
+    /// stand-in); a process started without them is a foreign publisher.
+    pub keys: std::path::PathBuf,
     pub watchdog: Child,
     pub base: Child,
     pub imu: Child,
@@ -37,14 +40,26 @@ impl Stack {
         let lidar = publish("lidar", "lidar", "10");
         let radar = publish("radar", "radar", "10");
         let ekf = publish("ekf", "state", "10");
-        let watchdog = domain.spawn(&bin("safenav-watchdog"), &[]);
-        let base = domain.spawn_to(&bin("safenav-base"), &[], &[], base_stderr);
-        Self { domain, watchdog, base, imu, lidar, radar, ekf }
+        let keys = domain.dir().join("keys");
+        safenav_runtime::auth::Keys::generate(&keys).expect("the stack's keys");
+        let k = keys.to_str().expect("a UTF-8 temp path");
+        let watchdog = domain.spawn(&bin("safenav-watchdog"), &["--keys", k]);
+        let base = domain.spawn_to(&bin("safenav-base"), &["--keys", k], &[], base_stderr);
+        Self { domain, keys, watchdog, base, imu, lidar, radar, ekf }
     }
 
     /// Starts an NMPC stand-in with extra `publish` arguments.
     pub fn nmpc(&self, extra: &[&str]) -> Child {
-        let mut args = vec!["--name", "nmpc", "publish", "--topic", "command", "--rate", NMPC_RATE];
+        let k = self.keys.to_str().expect("a UTF-8 temp path");
+        let mut args = vec!["--name", "nmpc", "--keys", k, "publish", "--topic", "command", "--rate", NMPC_RATE];
+        args.extend_from_slice(extra);
+        self.domain.spawn(&bin("standin"), &args)
+    }
+
+    /// A foreign publisher: a stand-in without the keys publishing `topic` at `rate` Hz
+    /// with `extra` arguments, under a name of its choice (it may pose as `nmpc`).
+    pub fn rogue(&self, name: &str, topic: &str, rate: &str, extra: &[&str]) -> Child {
+        let mut args = vec!["--name", name, "publish", "--topic", topic, "--rate", rate];
         args.extend_from_slice(extra);
         self.domain.spawn(&bin("standin"), &args)
     }

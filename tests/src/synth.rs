@@ -1,7 +1,10 @@
 //! Plausible synthetic messages of every type (valid by construction), and a way to spoil
 //! each one, for the stand-in processes and tests.
 
+use ipc_types::topics::Message;
 use ipc_types::*;
+use safenav_runtime::auth::Keys;
+use safenav_runtime::ipc::Publisher;
 
 pub trait Synth: Sized {
     /// The `i`-th message of a smooth synthetic stream; passes `validate` once the
@@ -11,6 +14,16 @@ pub trait Synth: Sized {
     fn corrupt_nan(&mut self);
     /// Sets the forward speed where the message has one (commands); others ignore it.
     fn set_speed(&mut self, _v_mps: f64) {}
+    /// A publisher of this type that signs with its topic's key among `keys`, where the
+    /// type is a control message (commands, verdicts); others publish unsigned.
+    fn signing(p: Publisher<Self>, _keys: &Keys) -> Publisher<Self>
+    where
+        Self: Message,
+    {
+        p
+    }
+    /// Signs a message sent verbatim, where the type is a control message.
+    fn sign(&mut self, _keys: &Keys) {}
 }
 
 fn t(i: u64) -> f64 {
@@ -111,6 +124,15 @@ impl Synth for StateEstimate {
 }
 
 impl Synth for ControlCommand {
+    fn signing(p: Publisher<Self>, keys: &Keys) -> Publisher<Self> {
+        p.signing(keys.command)
+    }
+    fn sign(&mut self, keys: &Keys) {
+        if let Some(k) = keys.command {
+            k.sign(self);
+        }
+    }
+
     fn synth(_i: u64) -> Self {
         let mut c = ControlCommand {
             v_mps: 0.15,
@@ -135,6 +157,15 @@ impl Synth for ControlCommand {
 }
 
 impl Synth for SafetyState {
+    fn signing(p: Publisher<Self>, keys: &Keys) -> Publisher<Self> {
+        p.signing(keys.safety)
+    }
+    fn sign(&mut self, keys: &Keys) {
+        if let Some(k) = keys.safety {
+            k.sign(self);
+        }
+    }
+
     fn synth(_i: u64) -> Self {
         SafetyState {
             mode: SafetyMode::Run.code(),

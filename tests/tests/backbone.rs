@@ -120,7 +120,7 @@ fn future_stamps_fail_the_age_check() {
         source_stamp_ns: v["header"]["source_stamp_ns"].as_u64().unwrap(),
         trigger_stamp_ns: 0,
         producer: ipc_types::Producer::Test.code(),
-        reserved: 0,
+        auth_tag: 0,
     };
     let r = h.check_age(ipc_types::now_ns(), 200_000_000, 1_000_000);
     assert!(matches!(r, Err(ipc_types::ValidationError::FromFuture { .. })), "{r:?}");

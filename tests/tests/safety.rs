@@ -333,7 +333,10 @@ fn rogue_commands(args: &[&str], want: StopReason) {
     let mut o = stack.observer();
     let _nmpc = stack.nmpc(&[]);
     assert!(o.until_moving(UP), "{}", stack.logs());
-    let mut rogue_args = vec!["publish", "--topic", "command", "--rate", "20"];
+    // A broken controller, holding the stack's key (a publisher without it is foreign and
+    // ignored: tests/tests/control_auth.rs).
+    let keys = stack.keys.to_str().unwrap().to_owned();
+    let mut rogue_args = vec!["--keys", &keys, "publish", "--topic", "command", "--rate", "20"];
     rogue_args.extend_from_slice(args);
     let fault = now_ns();
     let _rogue = stack.domain.spawn(&safenav_tests::harness::bin("standin"), &rogue_args);

@@ -61,8 +61,8 @@ impl Wheels {
 }
 
 fn run(rt: &mut Runtime, cfg: &BaseConfig) -> Result<Exit, IpcError> {
-    let commands = rt.ipc().subscriber::<ControlCommand>()?;
-    let verdicts = rt.ipc().subscriber::<SafetyState>()?;
+    let commands = rt.ipc().subscriber::<ControlCommand>()?.authenticated(rt.control_key("command"));
+    let verdicts = rt.ipc().subscriber::<SafetyState>()?.authenticated(rt.control_key("safety"));
     let mut wheels = Wheels {
         cfg: cfg.clone(),
         backend: backend(cfg.backend),

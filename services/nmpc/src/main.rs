@@ -39,7 +39,7 @@ fn run(rt: &mut Runtime, cfg: NmpcConfig) -> Result<Exit, IpcError> {
     let period = Duration::from_millis(cfg.control_loop.period_ms);
     let valid_ns = cfg.control_loop.command_valid_ms * 1_000_000;
     let states = rt.ipc().subscriber::<StateEstimate>()?;
-    let mut commands = rt.ipc().publisher::<ControlCommand>(Producer::Nmpc)?;
+    let mut commands = rt.ipc().publisher::<ControlCommand>(Producer::Nmpc)?.signing(rt.control_key("command"));
     let ws = rt.ipc().waitset()?;
     let state_guard = ws.attach_notification(states.listener()).map_err(attach)?;
     let tick = ws.attach_interval(period).map_err(attach)?;

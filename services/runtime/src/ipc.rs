@@ -229,7 +229,16 @@ impl Ipc {
             "creating notifier on {}",
             M::TOPIC
         )?;
-        Ok(Publisher { publisher, notifier, producer, seq: 0, subscribers_seen: 0, _pubsub: pubsub, _events: events })
+        Ok(Publisher {
+            publisher,
+            notifier,
+            producer,
+            seq: 0,
+            subscribers_seen: 0,
+            signer: None,
+            _pubsub: pubsub,
+            _events: events,
+        })
     }
 
     pub fn subscriber<M: Message>(&self) -> Result<Subscriber<M>, IpcError> {
@@ -247,6 +256,9 @@ impl Ipc {
             sequence: RefCell::new(SequenceCheck::default()),
             received: Cell::new(0),
             rejected: Cell::new(0),
+            verifier: None,
+            last_signed_stamp: Cell::new(0),
+            foreign: Cell::new(0),
             _pubsub: pubsub,
             _events: events,
         })
@@ -278,6 +290,11 @@ impl Reaper {
     }
 }
 
+/// A key and what signs an `M` with it (fixed for the control topics' types).
+type Signer<M> = (crate::auth::Key, fn(&crate::auth::Key, &mut M));
+/// A key and what checks an `M`'s tag under it.
+type Verifier<M> = (crate::auth::Key, fn(&crate::auth::Key, &M) -> bool);
+
 /// Publishes `M` on its topic and wakes the subscribers.
 pub struct Publisher<M: Message> {
     publisher: IoxPublisher<Svc, M, ()>,
@@ -285,8 +302,18 @@ pub struct Publisher<M: Message> {
     producer: Producer,
     seq: u64,
     subscribers_seen: usize,
+    /// Signs each message once its header is complete (the control topics).
+    signer: Option<Signer<M>>,
     _pubsub: PubSubFactory<Svc, M, ()>,
     _events: EventFactory<Svc>,
+}
+
+impl<M: Message + ipc_types::auth::Signed> Publisher<M> {
+    /// Every message from now on carries `key`'s tag ([`crate::auth`]); `None`: unsigned.
+    pub fn signing(mut self, key: Option<crate::auth::Key>) -> Self {
+        self.signer = key.map(|k| (k, (|k: &crate::auth::Key, m: &mut M| k.sign(m)) as fn(&crate::auth::Key, &mut M)));
+        self
+    }
 }
 
 impl<M: Message> Publisher<M> {
@@ -314,6 +341,9 @@ impl<M: Message> Publisher<M> {
         h.stamp_ns = stamp;
         if h.source_stamp_ns == 0 {
             h.source_stamp_ns = stamp;
+        }
+        if let Some((key, sign)) = &self.signer {
+            sign(key, msg);
         }
         ipc_try!(sample.send(), "sending on {}", M::TOPIC)?;
         ipc_try!(self.notifier.notify(), "notifying on {}", M::TOPIC)?;
@@ -357,6 +387,9 @@ pub struct Received {
     pub accepted: u32,
     /// Samples rejected by validation (logged).
     pub rejected: u32,
+    /// Samples of a foreign publisher on an authenticated topic (bad tag or a replay):
+    /// ignored, logged at powers of two, not validated.
+    pub foreign: u32,
     /// A publisher of this topic died (iceoryx2's dead-node cleanup reported it).
     pub publisher_died: bool,
 }
@@ -370,11 +403,59 @@ pub struct Subscriber<M: Message> {
     sequence: RefCell<SequenceCheck<iceoryx2::identifiers::UniquePublisherId>>,
     received: Cell<u64>,
     rejected: Cell<u64>,
+    /// Checks each sample's tag ([`crate::auth`]); `None`: every sample is taken.
+    verifier: Option<Verifier<M>>,
+    /// The stamp of the newest sample whose tag verified: a copy of an older one is a replay.
+    last_signed_stamp: Cell<u64>,
+    foreign: Cell<u64>,
     _pubsub: PubSubFactory<Svc, M, ()>,
     _events: EventFactory<Svc>,
 }
 
+impl<M: Message + ipc_types::auth::Signed> Subscriber<M> {
+    /// From now on only samples that carry `key`'s tag, each stamped later than the last
+    /// one taken, are taken; the rest are foreign: ignored and counted, never rejected as a
+    /// broken producer's ([`Received::foreign`]). `None`: every sample is taken.
+    pub fn authenticated(mut self, key: Option<crate::auth::Key>) -> Self {
+        self.verifier =
+            key.map(|k| (k, (|k: &crate::auth::Key, m: &M| k.verifies(m)) as fn(&crate::auth::Key, &M) -> bool));
+        self
+    }
+}
+
 impl<M: Message> Subscriber<M> {
+    /// Samples ignored since creation because their tag did not verify or they replayed an
+    /// older one.
+    pub fn foreign_total(&self) -> u64 {
+        self.foreign.get()
+    }
+
+    /// Whether `msg` comes from the key's holder and is newer than the last one taken.
+    fn genuine(&self, msg: &M) -> bool {
+        let Some((key, verifies)) = &self.verifier else { return true };
+        let stamp = msg.header().stamp_ns;
+        if !verifies(key, msg) || stamp <= self.last_signed_stamp.get() {
+            return false;
+        }
+        self.last_signed_stamp.set(stamp);
+        true
+    }
+
+    fn log_foreign(&self, producer: u32) {
+        // Powers of two: the first, then ever more rarely, however long a flood lasts.
+        let n = self.foreign.get();
+        if n.is_power_of_two() {
+            let producer = Producer::from_u32(producer).map_or("unknown", Producer::as_str);
+            tracing::warn!(
+                topic = M::TOPIC,
+                claimed_producer = producer,
+                foreign_total = n,
+                "ignored a {} message that is not authentic (no valid tag, or a replay): a foreign publisher",
+                M::SHORT
+            );
+        }
+    }
+
     /// Attach this to a WaitSet; call a `receive_*` method when it fires.
     pub fn listener(&self) -> &Listener<Svc> {
         &self.listener
@@ -394,6 +475,12 @@ impl<M: Message> Subscriber<M> {
             let Some(sample) = sample else { break };
             let publisher = sample.header().publisher_id();
             let msg: &M = &sample;
+            if !self.genuine(msg) {
+                self.foreign.set(self.foreign.get() + 1);
+                out.foreign += 1;
+                self.log_foreign(msg.header().producer);
+                continue;
+            }
             let verdict = msg.validate().and_then(|()| self.sequence.borrow_mut().check(publisher, msg.header().seq));
             match verdict {
                 Ok(()) => {

@@ -14,6 +14,7 @@
 //! - [`realtime`]: `SCHED_FIFO` for the safety chain where a launcher may give it.
 //! - [`exit`]: exit codes that mean something.
 
+pub mod auth;
 pub mod config;
 pub mod ipc;
 pub mod logging;

@@ -36,6 +36,10 @@ pub struct CommonArgs {
     /// Log filter (tracing EnvFilter syntax), e.g. `info` or `debug,iceoryx2=warn`.
     #[arg(long, env = "SAFENAV_LOG")]
     pub log: Option<String>,
+    /// Directory of the control topics' keys (command.key, safety.key; see `auth`);
+    /// default: systemd's $CREDENTIALS_DIRECTORY.
+    #[arg(long, env = "SAFENAV_KEYS")]
+    pub keys: Option<PathBuf>,
 }
 
 /// Why a service's start-up failed; maps to an exit code.
@@ -47,6 +51,8 @@ pub enum StartError {
     Ipc(#[from] IpcError),
     #[error("installing signal handlers: {0}")]
     Signals(std::io::Error),
+    #[error("control-topic key: {0}")]
+    Key(#[from] crate::auth::KeyError),
 }
 
 impl StartError {
@@ -55,6 +61,7 @@ impl StartError {
             StartError::Config(_) => crate::exit::CONFIG,
             StartError::Ipc(_) => crate::exit::UNAVAILABLE,
             StartError::Signals(_) => crate::exit::SOFTWARE,
+            StartError::Key(_) => crate::exit::CONFIG,
         }
     }
 }
@@ -65,6 +72,8 @@ pub struct Stats {
     pub messages_in: u64,
     pub messages_out: u64,
     pub rejected_in: u64,
+    /// Foreign samples on authenticated topics (ignored).
+    pub foreign_in: u64,
     pub errors: u64,
     /// Service-specific, documented by each service.
     pub counters: [u64; 4],
@@ -76,6 +85,7 @@ impl Stats {
     pub fn count(&mut self, r: &Received) {
         self.messages_in += r.accepted as u64;
         self.rejected_in += r.rejected as u64;
+        self.foreign_in += r.foreign as u64;
     }
 
     /// Records an error (also logged by the caller).
@@ -148,6 +158,7 @@ pub struct Runtime {
     producer: Producer,
     ipc: Ipc,
     shutdown: std::rc::Rc<Shutdown>,
+    keys: crate::auth::Keys,
     health: Publisher<Health>,
     pub stats: Stats,
     started: Instant,
@@ -188,6 +199,10 @@ impl Runtime {
     pub fn start_named(producer: Producer, name: &str, args: &CommonArgs) -> Result<Self, StartError> {
         logging::init(name, args.log.as_deref(), logging::Output::Queued);
         let shutdown = std::rc::Rc::new(Shutdown::install().map_err(StartError::Signals)?);
+        let keys = match crate::auth::Keys::dir(args.keys.as_deref()) {
+            Some(dir) => crate::auth::Keys::load_dir(&dir)?,
+            None => crate::auth::Keys::default(),
+        };
         let domain = Domain::new(&args.domain)?;
         let ipc = Ipc::open(name, &domain)?;
         let health = ipc.publisher::<Health>(producer)?;
@@ -199,6 +214,7 @@ impl Runtime {
             producer,
             ipc,
             shutdown,
+            keys,
             health,
             stats: Stats { state: Some(HealthState::Starting), ..Stats::default() },
             started: now,
@@ -214,6 +230,27 @@ impl Runtime {
 
     pub fn ipc(&self) -> &Ipc {
         &self.ipc
+    }
+
+    /// The control topics' keys this process was given.
+    pub fn keys(&self) -> crate::auth::Keys {
+        self.keys
+    }
+
+    /// The control topics' key named `which` ("command" or "safety"), for a service that
+    /// signs or verifies with it; without one it says once, as a warning, that the topic
+    /// goes unauthenticated (anyone who can publish on it is obeyed).
+    pub fn control_key(&self, which: &str) -> Option<crate::auth::Key> {
+        let key = match which {
+            "command" => self.keys.command,
+            _ => self.keys.safety,
+        };
+        if key.is_none() {
+            tracing::warn!(
+                "no {which} key (--keys, SAFENAV_KEYS or systemd credentials): the {which} topic is not authenticated, any publisher on it is obeyed"
+            );
+        }
+        key
     }
 
     pub fn producer(&self) -> Producer {
@@ -333,6 +370,7 @@ impl Runtime {
             messages_in: s.messages_in,
             messages_out: s.messages_out,
             rejected_in: s.rejected_in,
+            foreign_in: s.foreign_in.min(u32::MAX as u64) as u32,
             errors: s.errors,
             counters: s.counters,
             ..Health::default()

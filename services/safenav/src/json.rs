@@ -188,6 +188,7 @@ impl ToJson for Health {
             "messages_in": self.messages_in,
             "messages_out": self.messages_out,
             "rejected_in": self.rejected_in,
+            "foreign_in": self.foreign_in,
             "errors": self.errors,
             "counters": self.counters,
             "last_error": self.last_error(),
@@ -414,7 +415,8 @@ impl<'a> Obj<'a> {
             source_stamp_ns: h.u64("source_stamp_ns")?,
             trigger_stamp_ns: h.u64("trigger_stamp_ns")?,
             producer: h.code::<Producer>("producer")?,
-            reserved: 0,
+            // Tags are not carried in JSON: a message from JSON is unsigned.
+            auth_tag: 0,
         })
     }
 
@@ -625,7 +627,7 @@ impl FromJson for Health {
             service: o.code::<Producer>("service")?,
             state: o.code::<HealthState>("state")?,
             pid: o.u32("pid")?,
-            reserved: 0,
+            foreign_in: o.opt_u64("foreign_in")?.min(u32::MAX as u64) as u32,
             uptime_s: o.f64("uptime_s")?,
             loop_count: o.u64("loop_count")?,
             messages_in: o.u64("messages_in")?,
@@ -716,7 +718,7 @@ mod tests {
             source_stamp_ns: 123_456_789_012,
             trigger_stamp_ns: u64::MAX,
             producer: producer.code(),
-            reserved: 0,
+            auth_tag: 0,
         }
     }
 

@@ -597,7 +597,7 @@ mod tests {
             source_stamp_ns: 999_000_000 + seq,
             trigger_stamp_ns: 0,
             producer: p.code(),
-            reserved: 0,
+            auth_tag: 0,
         };
         let imu = ImuSample {
             header: h(Producer::Imu, 1),

@@ -294,9 +294,15 @@ pub fn execute(args: &RunArgs, shutdown: &Shutdown) -> Result<Executed, Box<dyn 
         vec![s("--device"), format!("{dev_s}/a121"), s("--config"), configs.a121],
     ));
     procs.push(spec("ekf", "safenav-ekf", vec![s("--config"), configs.ekf]));
-    procs.push(spec("nmpc", "safenav-nmpc", vec![s("--config"), configs.nmpc]));
-    procs.push(spec("watchdog", "safenav-watchdog", vec![]));
-    procs.push(spec("base", "safenav-base", vec![]));
+    // Fresh control-topic keys for this stack, for the three that sign or verify: no other
+    // process may command the wheels or allow them to move.
+    let keys_dir = cfg_dir.join("keys");
+    safenav_runtime::auth::Keys::generate(&keys_dir)
+        .map_err(|cause| crate::output::OutputError { path: keys_dir.clone(), cause })?;
+    let keys = keys_dir.to_string_lossy().into_owned();
+    procs.push(spec("nmpc", "safenav-nmpc", vec![s("--config"), configs.nmpc, s("--keys"), keys.clone()]));
+    procs.push(spec("watchdog", "safenav-watchdog", vec![s("--keys"), keys.clone()]));
+    procs.push(spec("base", "safenav-base", vec![s("--keys"), keys]));
     for p in procs.iter_mut().skip(1) {
         p.spawn(&domain_name)?;
     }

@@ -47,12 +47,12 @@ fn run(rt: &mut Runtime, cfg: WatchdogConfig) -> Result<Exit, IpcError> {
     let deadline = Duration::from_nanos(cfg.command.late_limit_ns());
     let tick_period = Duration::from_millis(cfg.publish_period_ms);
     let watched = cfg.processes.watch.clone();
-    let commands = rt.ipc().subscriber::<ControlCommand>()?;
+    let commands = rt.ipc().subscriber::<ControlCommand>()?.authenticated(rt.control_key("command"));
     let states = rt.ipc().subscriber::<StateEstimate>()?;
     let imu = rt.ipc().subscriber::<ImuSample>()?;
     let lidar = rt.ipc().subscriber::<LidarScan>()?;
     let radar = rt.ipc().subscriber::<RadarDetections>()?;
-    let mut safety = rt.ipc().publisher::<SafetyState>(Producer::Watchdog)?;
+    let mut safety = rt.ipc().publisher::<SafetyState>(Producer::Watchdog)?.signing(rt.control_key("safety"));
     let ws = rt.ipc().waitset()?;
     let cmd_guard = ws.attach_deadline(commands.listener(), deadline).map_err(attach)?;
     let state_guard = ws.attach_notification(states.listener()).map_err(attach)?;

@@ -125,7 +125,10 @@ fn publish<M: Message + Synth>(
     corrupt: Option<Corrupt>,
     v: Option<f64>,
 ) -> Result<Exit, IpcError> {
-    let mut publisher = rt.ipc().publisher::<M>(rt.producer())?;
+    // With --keys, a control message is signed as the real NMPC or watchdog signs it;
+    // without, it is a foreign publisher's.
+    let keys = rt.keys();
+    let mut publisher = M::signing(rt.ipc().publisher::<M>(rt.producer())?, &keys);
     let ws = rt.ipc().waitset()?;
     // Tick often enough for both paces; send when the current period has elapsed, so a
     // stand-in resumed after SIGSTOP sends one message, not a burst of missed ticks.
@@ -179,6 +182,7 @@ fn publish<M: Message + Synth>(
                 h.seq = if c == Corrupt::Backwards { 1_000_000 - i } else { i };
                 h.stamp_ns = if c == Corrupt::Future { now + 1_000_000_000 } else { now };
                 h.source_stamp_ns = h.stamp_ns;
+                m.sign(&keys);
                 publisher.publish_verbatim(&m)
             }
         };
