@@ -10,6 +10,8 @@
 #   /usr/lib/sysusers.d/safenav.conf, /usr/lib/tmpfiles.d/safenav.conf
 #   /etc/udev/rules.d/99-safenav.rules
 #   /etc/safenav/*.toml            (never overwrites a file the user edited)
+#   /etc/safenav/keys/{command,safety}.key  (made once, root-only 0600; the nmpc, watchdog
+#                                  and base units copy theirs into their runtime directory)
 #   PREFIX/share/safenav/config/   (the shipped defaults, to tell edited config from ours)
 #   PREFIX/share/doc/safenav/ARCHITECTURE.md
 #   PREFIX/share/safenav/manifest  (everything above, so --uninstall removes exactly that)
@@ -124,6 +126,11 @@ act() {
 # exists: see "manifest first" below), so an install that fails half-way leaves one that
 # --uninstall follows.
 MANIFEST_LIVE=0
+# make_key FILE: 16 random bytes as 32 hex digits, readable by root only.
+make_key() {
+  ( umask 077 && od -An -tx1 -N16 /dev/urandom | tr -d ' \n' > "$1" && echo >> "$1" )
+  chmod 600 "$1"
+}
 record() {
   NEW_MANIFEST+=("$1")
   if [ "$MANIFEST_LIVE" = 1 ] && ! grep -qxF -- "$1" "$ROOT$MANIFEST"; then
@@ -183,6 +190,7 @@ if [ "$UNINSTALL" = 1 ]; then
       f|l)
         if [ ! -e "$ROOT$path" ] && [ ! -L "$ROOT$path" ]; then continue; fi
         case "$path" in
+          "$CONFDIR"/keys/*) ;;  # the keys are ours, made by install: they go
           "$CONFDIR"/*)
             dflt=$ROOT$SHARE/config/$(basename "$path")
             if [ "$PURGE" = 0 ] && ! { [ -f "$dflt" ] && cmp -s "$dflt" "$ROOT$path"; }; then
@@ -265,6 +273,16 @@ for f in "$SRC"/config/*.toml; do
     install_file "$f" "$etc" 644
   fi
   install_file "$f" "$shipped" 644
+done
+
+# --- control-topic keys: made once, root-only; systemd hands each unit its own ---------
+KEYDIR=$CONFDIR/keys
+make_dir "$KEYDIR"
+if [ -d "$ROOT$KEYDIR" ] && [ "$(stat -c %a "$ROOT$KEYDIR")" != 700 ]; then act chmod 700 "$ROOT$KEYDIR"; fi
+for k in command safety; do
+  key=$KEYDIR/$k.key
+  record "f $key"
+  if [ -f "$ROOT$key" ]; then say "unchanged $key"; else act make_key "$ROOT$key"; fi
 done
 
 # --- user, runtime directory, reloads, enable ------------------------------------------

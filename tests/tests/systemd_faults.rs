@@ -382,6 +382,72 @@ fn applied(echo: &Child) -> Vec<(u64, bool)> {
         .collect()
 }
 
+/// Issue 18 under systemd: a publisher without the keys, as the stack's own user, sends
+/// plausible commands at 500 Hz while the NMPC hangs: the robot never moves on them, the
+/// base counts them foreign, and the NMPC drives again once it is back.
+fn rogue_commands_move_nothing(m: &Machine, domain: &TestDomain, applied_echo: &Child) {
+    let nmpc = m.host_pids("safenav-nmpc.service");
+    let signal = |sig| {
+        for p in &nmpc {
+            // SAFETY: kill(2) on the unit's processes, host pids read from its cgroup.
+            unsafe { libc::kill(*p, sig) };
+        }
+    };
+    assert!(wait_until(Duration::from_secs(30), || applied(applied_echo).iter().rev().take(3).all(|&(_, mv)| mv)));
+    signal(libc::SIGSTOP);
+    let stopped = wait_until(Duration::from_secs(5), || applied(applied_echo).last().is_some_and(|&(_, mv)| !mv));
+    assert!(stopped, "the robot did not stop when the NMPC hung");
+    let uid = m.uid.to_string();
+    let ipc_root = m.ipc_root();
+    let health = m.echo(domain, "health");
+    let standin = bin("standin");
+    let rogue = domain.spawn_env(
+        Path::new("/usr/bin/setpriv"),
+        &[
+            "--reuid",
+            &uid,
+            "--regid",
+            &uid,
+            "--clear-groups",
+            "--",
+            standin.to_str().unwrap(),
+            "--name",
+            "nmpc",
+            "publish",
+            "--topic",
+            "command",
+            "--rate",
+            "500",
+            "--v",
+            "0.1",
+        ],
+        &[("SAFENAV_IPC_ROOT", ipc_root.to_str().unwrap())],
+    );
+    let from = ipc_types::now_ns();
+    std::thread::sleep(Duration::from_secs(3));
+    // Motion at the foreigner's speed, exactly 0.1 m/s (systemd's watchdog restarts the hung
+    // NMPC after 2 s, and the new one drives, on its own commands).
+    let moved = json_lines(&applied_echo.stdout())
+        .iter()
+        .filter(|a| a["header"]["stamp_ns"].as_u64().is_some_and(|t| t > from))
+        .filter(|a| a["gate"] == "Applied" && a["v_mps"].as_f64() == Some(0.1))
+        .count();
+    let foreign = json_lines(&health.stdout())
+        .iter()
+        .filter(|h| h["service"] == "Base")
+        .filter_map(|h| h["foreign_in"].as_u64())
+        .max()
+        .unwrap_or(0);
+    let rogue_log = rogue.stderr();
+    drop(rogue);
+    signal(libc::SIGCONT);
+    println!("rogue commands under systemd: the base ignored {foreign} as foreign; {moved} moving applied");
+    assert_eq!(moved, 0, "the robot moved on foreign commands under systemd");
+    assert!(foreign >= 1000, "too few foreign commands reached the base: {foreign}\n{rogue_log}");
+    let again = wait_until(Duration::from_secs(30), || applied(applied_echo).last().is_some_and(|&(_, mv)| mv));
+    assert!(again, "the NMPC did not drive again after SIGCONT");
+}
+
 /// The simulated robot's motion from `safenav echo truth --json`: (stamp, max(|v|, |ω|)).
 fn truth_speed(echo: &Child) -> Vec<(u64, f64)> {
     json_lines(&echo.stdout())
@@ -561,7 +627,10 @@ fn every_service_comes_back_under_systemd_and_the_robot_stops_meanwhile() {
     let failed = m.ctl(&["list-units", "--failed", "--no-legend", "--plain"]).1;
     assert_eq!(state.trim(), "running", "failed units: {failed}");
     for s in SERVICES {
-        assert_eq!(m.show(&format!("safenav-{s}.service"), "ActiveState"), "active", "safenav-{s}");
+        let unit = format!("safenav-{s}.service");
+        // Type=notify: a service is active once it says READY, a moment after start-up.
+        wait_until(Duration::from_secs(10), || m.show(&unit, "ActiveState") == "active");
+        assert_eq!(m.show(&unit, "ActiveState"), "active", "{unit}:\n{}", m.journal(&unit));
     }
 
     // No world access: a user other than safenav cannot join the stack's shared memory.
@@ -591,6 +660,7 @@ fn every_service_comes_back_under_systemd_and_the_robot_stops_meanwhile() {
         outcomes.push(inject(m, &applied_echo, &truth_echo, s, "SIGKILL"));
     }
     outcomes.push(inject(m, &applied_echo, &truth_echo, "nmpc", "SIGSTOP"));
+    rogue_commands_move_nothing(m, &domain, &applied_echo);
 
     println!("{:<26} {:<8} {:>10} {:>9} {:>10}  result", "unit", "fault", "restart ms", "stop ms", "resume ms");
     for o in &outcomes {
