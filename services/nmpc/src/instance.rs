@@ -103,6 +103,15 @@ pub fn parse_instance(text: &str) -> Result<Instance, String> {
     if j.ur.len() != j.n {
         return Err(format!("instance: ur has {} rows, N = {} needed", j.ur.len(), j.n));
     }
+    // What the live NMPC can be given: a state estimate carries at most MAX_TRACKS (10 000
+    // obstacles ran far past the solver's time limit).
+    if j.obstacles.len() > ipc_types::MAX_TRACKS {
+        return Err(format!(
+            "instance: {} obstacles; at most {} (what a state estimate carries)",
+            j.obstacles.len(),
+            ipc_types::MAX_TRACKS
+        ));
+    }
     let st = |a: [f64; 3]| State::new(a[0], a[1], a[2]);
     let mut p = Problem::paper(st(j.x0), j.n);
     p.x_ref = j.xr.iter().map(|a| st(*a)).collect();
@@ -312,6 +321,10 @@ mod tests {
         let mut v: Value = serde_json::from_str(&paper_instance()).unwrap();
         v["obstacles"][0]["r"] = json!(-1.0);
         assert!(bad(&v.to_string()).contains("obstacle 0"));
+        let mut v: Value = serde_json::from_str(&paper_instance()).unwrap();
+        let one = v["obstacles"][0].clone();
+        v["obstacles"] = Value::Array(vec![one; 10_000]);
+        assert!(bad(&v.to_string()).contains("10000 obstacles; at most 64"), "{}", bad(&v.to_string()));
     }
 
     #[test]
