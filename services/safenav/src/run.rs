@@ -954,6 +954,17 @@ pub(crate) fn build_report(
         .filter(|c| c.header.trigger_stamp_ns != 0)
         .map(|c| c.header.stamp_ns.saturating_sub(c.header.trigger_stamp_ns) as f64 / 1e3)
         .collect();
+    // How old the estimate was when the NMPC began the solve it answered: the command's
+    // stamp less its solve time, less the estimate's stamp (issue 17: p99 ≤ 5 ms).
+    let age_at_solve_us: Vec<f64> = rec
+        .commands
+        .iter()
+        .filter(|c| c.header.trigger_stamp_ns != 0)
+        .map(|c| {
+            let started = c.header.stamp_ns.saturating_sub(c.solve_time_us as u64 * 1000);
+            started.saturating_sub(c.header.trigger_stamp_ns) as f64 / 1e3
+        })
+        .collect();
     let ekf_hop: Vec<f64> = rec
         .states
         .iter()
@@ -994,6 +1005,7 @@ pub(crate) fn build_report(
         "latency_us": {
             "ekf_hop": pct(&ekf_hop),
             "nmpc_hop": pct(&hop_us),
+            "estimate_age_at_solve": pct(&age_at_solve_us),
             "source_to_command": pct(&e2e_us),
         },
         "nmpc_solve_ms": pct(&solve_ms),
