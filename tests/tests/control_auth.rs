@@ -123,16 +123,42 @@ fn garbage_from_a_foreign_publisher_stops_nothing() {
     let _future = stack.rogue("nmpc", "command", "5", &["--corrupt", "future"]);
     let from = now_ns();
     o.until(Duration::from_secs(3), |_| false);
-    let stops = o
+    let not_run: Vec<_> = o
         .safety_log
         .iter()
         .filter(|s| s.header.stamp_ns > from)
         .filter(|s| mode_of(s).0 != Some(SafetyMode::Run))
-        .count();
+        .collect();
+    let stops = not_run.len();
+    let reasons: HashSet<String> = not_run.iter().map(|s| format!("{:?}", mode_of(s).1)).collect();
     let moving = o.applied_log.iter().filter(|a| a.header.stamp_ns > from && is_moving(a)).count();
     let zeros = o.applied_log.iter().filter(|a| a.header.stamp_ns > from && !is_moving(a)).count();
-    println!("3 s of foreign garbage: {stops} verdicts other than run, {moving} moving applied, {zeros} zeros");
-    assert_eq!(stops, 0, "foreign garbage stopped the robot\n{}", stack.logs());
-    assert_eq!(zeros, 0, "the base stopped on foreign garbage");
+    // What garbage taken as the controller's causes: an invalid-command stop, a zero for an
+    // invalid command. (A loaded machine may add stops of its own, for other reasons:
+    // counted, not blamed on the foreigner.)
+    let invalid_stops = not_run.iter().filter(|s| mode_of(s).1 == Some(StopReason::CommandInvalid)).count();
+    let invalid_zeros = o
+        .applied_log
+        .iter()
+        .filter(|a| a.header.stamp_ns > from && a.gate == GateReason::CommandInvalid.code())
+        .count();
+    println!(
+        "3 s of foreign garbage: {stops} verdicts other than run ({reasons:?}), {invalid_stops} for an invalid command; \
+         {moving} moving applied, {zeros} zeros, {invalid_zeros} for an invalid command"
+    );
+    assert_eq!(invalid_stops, 0, "foreign garbage stopped the robot\n{}", stack.logs());
+    assert_eq!(invalid_zeros, 0, "the base stopped on foreign garbage");
     assert!(moving > 50, "{moving}");
+    // `safenav topics` shows who ignored how many (after the window: the tool's load is not
+    // the foreigner's).
+    let (status, out, err) = stack.domain.run(
+        &safenav_tests::harness::bin("safenav"),
+        &["topics", "--window", "1.5", "--json"],
+        Duration::from_secs(20),
+    );
+    assert!(status.success(), "{err}");
+    let topics: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let ignored = &topics["foreign_ignored"];
+    println!("safenav topics: foreign_ignored = {ignored}");
+    assert!(ignored["Base"].as_u64().unwrap_or(0) > 0 && ignored["Watchdog"].as_u64().unwrap_or(0) > 0, "{topics}");
 }

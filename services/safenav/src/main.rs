@@ -301,10 +301,21 @@ fn topics(ipc: &Ipc, shutdown: &Shutdown, window: f64, json: bool) -> Result<i32
         }
     }
     let mut counts = vec![0u64; taps.len()];
+    // Foreign messages each service ignored on the control topics (its health's foreign_in).
+    let mut foreign: std::collections::BTreeMap<String, u64> = Default::default();
+    let health = present.iter().position(|(t, _)| t.short == "health");
     let start = Instant::now();
     if !taps.is_empty() {
-        tap::pump(ipc, &taps, shutdown, window, true, |i, _, _| {
+        tap::pump(ipc, &taps, shutdown, window, true, |i, _, m| {
             counts[i] += 1;
+            if Some(i) == health {
+                let v = m.to_json();
+                if let (Some(s), Some(n)) = (v["service"].as_str(), v["foreign_in"].as_u64())
+                    && (n > 0 || matches!(s, "Base" | "Watchdog"))
+                {
+                    foreign.insert(s.to_owned(), n);
+                }
+            }
             true
         })?;
     }
@@ -326,7 +337,7 @@ fn topics(ipc: &Ipc, shutdown: &Shutdown, window: f64, json: bool) -> Result<i32
         println!(
             "{}",
             serde_json::json!({"domain": ipc.domain().name(), "topics": rows,
-            "nodes": {"alive": alive, "dead": dead}})
+            "nodes": {"alive": alive, "dead": dead}, "foreign_ignored": foreign})
         );
     } else {
         println!(
@@ -340,6 +351,10 @@ fn topics(ipc: &Ipc, shutdown: &Shutdown, window: f64, json: bool) -> Result<i32
             println!("{:<26} {:<16} {:>7} {:>4} {:>4} {:>9.1}", t.name, t.type_name, t.size, p, s, *c as f64 / secs);
         }
         println!("nodes alive: {}", alive.join(", "));
+        if !foreign.is_empty() {
+            let said: Vec<String> = foreign.iter().map(|(s, n)| format!("{s} {n}")).collect();
+            println!("foreign control messages ignored (no valid tag, or a replay): {}", said.join(", "));
+        }
         if !dead.is_empty() {
             println!("nodes dead (not yet cleaned up): {}", dead.join(", "));
         }
