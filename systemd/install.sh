@@ -2,6 +2,7 @@
 # Installs safenav on a systemd machine (the Pi), or into a staging root.
 #
 #   systemd/install.sh [--prefix /usr/local] [--bindir DIR] [--from DIR] [--root DIR]
+#                      [--rplidar-serial S] [--a121-serial S]
 #                      [--dry-run] [--no-enable] [--uninstall [--purge]]
 #
 # What it installs (paths under --root, if given):
@@ -43,6 +44,10 @@ Options:
                   instead of running `cargo build --release`
   --root DIR      install into the staging root DIR; touches nothing on the host
                   (no systemctl, udevadm, systemd-sysusers, systemd-tmpfiles)
+  --rplidar-serial S, --a121-serial S
+                  the USB adapter's serial number for its udev rule (udevadm info -a -n
+                  /dev/ttyUSB0 | grep '{serial}'); without, the rule matches any adapter
+                  of that make (a warning says so)
   --dry-run       print every action, change nothing
   --no-enable     do not enable safenav.target
   --uninstall     remove everything a previous install put there (from its manifest);
@@ -60,6 +65,8 @@ DRY=0
 ENABLE=1
 UNINSTALL=0
 PURGE=0
+RPLIDAR_SERIAL=
+A121_SERIAL=
 while [ $# -gt 0 ]; do
   case "$1" in
     --prefix) PREFIX=${2:?--prefix needs a value}; shift 2 ;;
@@ -70,6 +77,10 @@ while [ $# -gt 0 ]; do
     --bindir=*) BINDIR=${1#*=}; shift ;;
     --from=*) FROM=${1#*=}; shift ;;
     --root=*) ROOT=${1#*=}; shift ;;
+    --rplidar-serial) RPLIDAR_SERIAL=${2:?--rplidar-serial needs a value}; shift 2 ;;
+    --a121-serial) A121_SERIAL=${2:?--a121-serial needs a value}; shift 2 ;;
+    --rplidar-serial=*) RPLIDAR_SERIAL=${1#*=}; shift ;;
+    --a121-serial=*) A121_SERIAL=${1#*=}; shift ;;
     --dry-run) DRY=1; shift ;;
     --no-enable) ENABLE=0; shift ;;
     --uninstall) UNINSTALL=1; shift ;;
@@ -89,6 +100,14 @@ for opt in "--prefix=$PREFIX" "--bindir=$BINDIR"; do
   case "${opt#*=}" in
     *[!A-Za-z0-9._/+-]*)
       echo "install.sh: ${opt%%=*} '${opt#*=}' has a character a systemd unit cannot hold literally (allowed: letters, digits and . _ / + -)" >&2
+      exit 2 ;;
+  esac
+done
+# A serial number goes into a udev rule between quotes: letters, digits and . _ - only.
+for opt in "--rplidar-serial=$RPLIDAR_SERIAL" "--a121-serial=$A121_SERIAL"; do
+  case "${opt#*=}" in
+    *[!A-Za-z0-9._-]*)
+      echo "install.sh: ${opt%%=*} '${opt#*=}' is not a serial number (letters, digits and . _ - only)" >&2
       exit 2 ;;
   esac
 done
@@ -256,7 +275,16 @@ for f in "$SRC"/systemd/*.service "$SRC"/systemd/safenav.target; do
 done
 install_file "$SRC/systemd/safenav.conf.sysusers" "$SYSUSERS" 644
 install_file "$SRC/systemd/safenav.conf.tmpfiles" "$TMPFILES" 644
-install_file "$SRC/systemd/99-safenav.rules" "$RULES" 644
+serial_match() { if [ -n "$1" ]; then printf ', ATTRS{serial}=="%s"' "$1"; fi; }
+sed -e "s|@RPLIDAR_SERIAL@|$(serial_match "$RPLIDAR_SERIAL")|" -e "s|@A121_SERIAL@|$(serial_match "$A121_SERIAL")|" \
+  "$SRC/systemd/99-safenav.rules" > "$TMP/99-safenav.rules"
+for dev in rplidar a121; do
+  var=$(echo "$dev" | tr a-z A-Z)_SERIAL
+  if [ -z "${!var}" ]; then
+    say "warning: the $dev's udev rule matches any adapter of its make; pass --$dev-serial to key it to yours"
+  fi
+done
+install_file "$TMP/99-safenav.rules" "$RULES" 644
 install_file "$SRC/ARCHITECTURE.md" "$DOCDIR/ARCHITECTURE.md" 644
 
 # --- configuration: ours is replaced, the user's edits are kept ------------------------

@@ -153,9 +153,11 @@ fn installs_every_file_with_bindir_substituted(bins: &Bins) {
         ("usr/lib/tmpfiles.d/safenav.conf", "systemd/safenav.conf.tmpfiles"),
         ("etc/udev/rules.d/99-safenav.rules", "systemd/99-safenav.rules"),
     ] {
+        // Without serial numbers the rules' placeholders go, the rest is as shipped.
+        let shipped_text = std::fs::read_to_string(repo().join(shipped)).unwrap();
         assert_eq!(
             std::fs::read_to_string(r.join(installed)).unwrap_or_else(|e| panic!("{installed}: {e}")),
-            std::fs::read_to_string(repo().join(shipped)).unwrap(),
+            shipped_text.replace("@RPLIDAR_SERIAL@", "").replace("@A121_SERIAL@", ""),
             "{installed}"
         );
     }
@@ -325,4 +327,41 @@ fn an_install_that_fails_half_way_can_be_uninstalled() {
     std::fs::remove_dir(root.path().join("etc/udev")).unwrap();
     install(root.path(), &["--uninstall"]);
     assert_eq!(snapshot(root.path()), before, "the uninstall left something of the failed install");
+}
+
+/// The udev rules are keyed to the adapters' serial numbers when given; one that cannot go
+/// between quotes is refused before anything is touched; without, install.sh warns.
+#[test]
+fn udev_rules_carry_the_serial_numbers_given() {
+    let bins = Bins::copy();
+    let root = populated_root();
+    let mut args = bins.args();
+    args.extend(["--rplidar-serial", "0001A7C3", "--a121-serial", "XE125-0042"].map(String::from));
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let out = install(root.path(), &args);
+    assert!(!out.contains("matches any adapter"), "{out}");
+    let rules = std::fs::read_to_string(root.path().join("etc/udev/rules.d/99-safenav.rules")).unwrap();
+    assert!(
+        rules.contains(r#"ATTRS{idProduct}=="ea60", ATTRS{serial}=="0001A7C3", SYMLINK+="safenav-rplidar""#),
+        "{rules}"
+    );
+    assert!(
+        rules.contains(r#"ATTRS{idProduct}=="ea70", ATTRS{serial}=="XE125-0042", ENV{ID_USB_INTERFACE_NUM}"#),
+        "{rules}"
+    );
+    assert!(!rules.contains('@'), "{rules}");
+    let bare = populated_root();
+    let out = install(bare.path(), &bins.args().iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(out.contains("the rplidar's udev rule matches any adapter of its make"), "{out}");
+    let untouched = populated_root();
+    let before = snapshot(untouched.path());
+    let bad = Command::new(repo().join("systemd/install.sh"))
+        .arg("--root")
+        .arg(untouched.path())
+        .args(["--rplidar-serial", "x\" ,\"y"])
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(2), "{}", String::from_utf8_lossy(&bad.stderr));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--rplidar-serial"));
+    assert_eq!(snapshot(untouched.path()), before);
 }
