@@ -83,3 +83,17 @@ fn the_units_schedule_the_safety_chain_as_the_launchers_do() {
         }
     }
 }
+
+/// A driver's device access names a device class, never a path: a `DeviceAllow=` path is
+/// resolved when the unit starts, so a device that arrives later or re-enumerates would stay
+/// denied (issue 19).
+#[test]
+fn drivers_allow_their_device_class_so_a_late_device_is_not_denied() {
+    let src = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../systemd");
+    for (unit, class) in [("rplidar", "char-ttyUSB"), ("a121", "char-ttyUSB"), ("bno055", "char-ttyAMA")] {
+        let text = std::fs::read_to_string(src.join(format!("safenav-{unit}.service"))).unwrap();
+        let allows: Vec<&str> = text.lines().filter_map(|l| l.strip_prefix("DeviceAllow=")).collect();
+        assert_eq!(allows, [format!("{class} rw")], "safenav-{unit}.service");
+        assert!(text.lines().any(|l| l == "DevicePolicy=closed"), "safenav-{unit}.service");
+    }
+}
