@@ -279,28 +279,19 @@ impl Machine {
         self.work.path().join("run-safenav/iceoryx2")
     }
 
-    /// `safenav echo TOPIC --json` from the host, as the safenav user (the segments are
-    /// owner-only, and the services' user namespaces map no other user).
-    fn echo(&self, domain: &TestDomain, topic: &str) -> Child {
+    /// `program args` from the host, as the safenav user (the segments are owner-only, and
+    /// the services' user namespaces map no other user), in the stack's IPC root.
+    fn as_safenav(&self, domain: &TestDomain, program: &Path, args: &[&str]) -> Child {
         let uid = self.uid.to_string();
-        let safenav = bin("safenav");
         let ipc_root = self.ipc_root();
-        domain.spawn_env(
-            Path::new("/usr/bin/setpriv"),
-            &[
-                "--reuid",
-                &uid,
-                "--regid",
-                &uid,
-                "--clear-groups",
-                "--",
-                safenav.to_str().unwrap(),
-                "echo",
-                topic,
-                "--json",
-            ],
-            &[("SAFENAV_IPC_ROOT", ipc_root.to_str().unwrap())],
-        )
+        let mut argv = vec!["--reuid", &uid, "--regid", &uid, "--clear-groups", "--", program.to_str().unwrap()];
+        argv.extend_from_slice(args);
+        domain.spawn_env(Path::new("/usr/bin/setpriv"), &argv, &[("SAFENAV_IPC_ROOT", ipc_root.to_str().unwrap())])
+    }
+
+    /// `safenav echo TOPIC --json` as the safenav user.
+    fn echo(&self, domain: &TestDomain, topic: &str) -> Child {
+        self.as_safenav(domain, &bin("safenav"), &["echo", topic, "--json"])
     }
 
     /// Everything of a node in the domain's files: its folder under nodes/ and the port
@@ -397,31 +388,11 @@ fn rogue_commands_move_nothing(m: &Machine, domain: &TestDomain, applied_echo: &
     signal(libc::SIGSTOP);
     let stopped = wait_until(Duration::from_secs(5), || applied(applied_echo).last().is_some_and(|&(_, mv)| !mv));
     assert!(stopped, "the robot did not stop when the NMPC hung");
-    let uid = m.uid.to_string();
-    let ipc_root = m.ipc_root();
     let health = m.echo(domain, "health");
-    let standin = bin("standin");
-    let rogue = domain.spawn_env(
-        Path::new("/usr/bin/setpriv"),
-        &[
-            "--reuid",
-            &uid,
-            "--regid",
-            &uid,
-            "--clear-groups",
-            "--",
-            standin.to_str().unwrap(),
-            "--name",
-            "nmpc",
-            "publish",
-            "--topic",
-            "command",
-            "--rate",
-            "500",
-            "--v",
-            "0.1",
-        ],
-        &[("SAFENAV_IPC_ROOT", ipc_root.to_str().unwrap())],
+    let rogue = m.as_safenav(
+        domain,
+        &bin("standin"),
+        &["--name", "nmpc", "publish", "--topic", "command", "--rate", "500", "--v", "0.1"],
     );
     let from = ipc_types::now_ns();
     std::thread::sleep(Duration::from_secs(3));

@@ -5,6 +5,7 @@
 //!
 //! `cargo bench -p safenav-runtime --bench auth`
 
+use ipc_types::auth::Signed;
 use ipc_types::{ControlCommand, MAX_PREDICTED, Pose2D, SafetyState, Validate};
 use safenav_runtime::auth::Key;
 use safenav_runtime::summary::Summary;
@@ -25,6 +26,18 @@ fn per_message(mut f: impl FnMut()) -> Summary {
     Summary::of(&mut us).expect("samples")
 }
 
+/// Copy + validate (the baseline), sign and verify of `msg`, one message at a time.
+fn measure<M: Signed + Validate>(key: &Key, msg: &M) -> [Summary; 3] {
+    [
+        per_message(|| {
+            let m = *black_box(msg);
+            let _ = black_box(black_box(&m).validate());
+        }),
+        per_message(|| key.sign(black_box(&mut msg.clone()))),
+        per_message(|| assert!(key.verifies(black_box(msg)))),
+    ]
+}
+
 fn main() {
     let key = Key::random().expect("/dev/urandom");
     let mut c = ControlCommand {
@@ -43,26 +56,7 @@ fn main() {
     key.sign(&mut c);
     key.sign(&mut v);
     println!("per message (µs): p50 / p99 / max, and p99 over the baseline's");
-    for (name, validate, sign, verify) in [
-        (
-            "command",
-            per_message(|| {
-                let m = *black_box(&c);
-                let _ = black_box(black_box(&m).validate());
-            }),
-            per_message(|| key.sign(black_box(&mut c.clone()))),
-            per_message(|| assert!(key.verifies(black_box(&c)))),
-        ),
-        (
-            "safety",
-            per_message(|| {
-                let m = *black_box(&v);
-                let _ = black_box(black_box(&m).validate());
-            }),
-            per_message(|| key.sign(black_box(&mut v.clone()))),
-            per_message(|| assert!(key.verifies(black_box(&v)))),
-        ),
-    ] {
+    for (name, [validate, sign, verify]) in [("command", measure(&key, &c)), ("safety", measure(&key, &v))] {
         for (what, s) in [("copy+validate (base)", &validate), ("sign", &sign), ("verify", &verify)] {
             println!(
                 "{name:8} {what:20} {:6.3} / {:6.3} / {:7.3}   {:5.2}x",
