@@ -368,7 +368,6 @@ impl Config for NmpcConfig {
         in_range("route.resolution_m", q.resolution_m, 0.01, 0.5)?;
         in_range("route.replan_period_s", q.replan_period_s, self.model.dt_s, 10.0)?;
         in_range("route.switch_gain", q.switch_gain, 0.0, 0.9)?;
-        in_range("route.memory_s", q.memory_s, 0.0, 3600.0)?;
         if !(1_000..=1_000_000).contains(&q.max_cells) {
             return Err(Invalid::new("route.max_cells", format!("must be 1000..=1000000, got {}", q.max_cells)));
         }
@@ -420,7 +419,6 @@ mod tests {
         assert!(p("[route]\nresolution_m = 0.0\n").contains("route.resolution_m"));
         assert!(p("[route]\nmax_cells = 1e12\n").contains("max_cells"));
         assert!(p("[route]\nreplan_period_s = inf\n").contains("route.replan_period_s"));
-        assert!(p("[route]\nmemory_s = nan\n").contains("route.memory_s"));
     }
 
     #[test]

@@ -3,7 +3,6 @@
 //! returns the command to send (the first control of the plan, or a stop) with its status.
 
 use crate::config::NmpcConfig;
-use crate::memory::Memory;
 use crate::planner::{Plan, Planner};
 use crate::problem::{Control, Obstacle, Problem, Solution, SqpStatus, State};
 use crate::reference::{Keep, Polyline, follow_line};
@@ -43,12 +42,6 @@ pub struct Controller {
     progress: f64,
     planner: Planner,
     router: Router,
-    /// Static obstacles seen before, for the route planner ([`crate::memory`]), and the
-    /// obstacles a route is searched around (the estimate's, then the remembered ones).
-    memory: Memory,
-    routing: Vec<Obstacle>,
-    /// `planned` with the obstacles not settled grown ([`crate::memory`]).
-    graded: Vec<Obstacle>,
     /// The route being followed instead of the configured path, when the replanner found no
     /// passable side.
     routed: Option<Routed>,
@@ -128,9 +121,6 @@ impl Controller {
         Self {
             planner: Planner::new(cfg.planner_settings()),
             router: Router::new(cfg.route),
-            memory: Memory::new(cfg.route.memory_s),
-            routing: Vec::new(),
-            graded: Vec::new(),
             routed: None,
             waypoints: Vec::new(),
             waypoint_s: Vec::new(),
@@ -180,7 +170,6 @@ impl Controller {
         self.warm_valid = false;
         self.planner.reset();
         self.routed = None;
-        self.memory.clear();
     }
 
     /// Whether the path followed is a route from the route planner (not the configured one).
@@ -240,20 +229,7 @@ impl Controller {
             return Ok(false);
         };
         let clearance = self.clearance();
-        // Around what was seen before as well; without it when that finds nothing, so
-        // that nothing remembered causes a halt. A gap is squeezed through at d_safe only
-        // between settled obstacles: the others are grown to `need`.
-        let grow = need - clearance;
-        self.memory.with_current(obstacles, grow, true, &mut self.routing);
-        let from = pose.position();
-        let route: Route = match self.router.route(from, target, &self.routing, need, clearance, bounds) {
-            Ok(r) => r,
-            Err(_) if self.routing.len() > obstacles.len() => {
-                self.memory.with_current(obstacles, grow, false, &mut self.routing);
-                self.router.route(from, target, &self.routing, need, clearance, bounds)?
-            }
-            Err(e) => return Err(e),
-        };
+        let route: Route = self.router.route(pose.position(), target, obstacles, need, clearance, bounds)?;
         if let (false, Some(path)) = (must, self.path.as_ref()) {
             let end = route.points.last().copied().unwrap_or(target);
             let s_next = self.waypoint_s.first().copied().unwrap_or(path.length());
@@ -358,18 +334,6 @@ impl Controller {
         self.planner.plan(path, self.progress, pose.position(), obstacles, clearance, bounds)
     }
 
-    /// One control period has passed and these static obstacles are in the estimate (tracks
-    /// and wall points, not radar arcs): the route planner keeps them in mind for
-    /// `route.memory_s` after they leave it ([`crate::memory`]).
-    pub fn remember(&mut self, seen: impl IntoIterator<Item = Obstacle>) {
-        self.memory.update(self.cfg.model.dt_s, seen);
-    }
-
-    /// How many static obstacles the route planner remembers.
-    pub fn remembered(&self) -> usize {
-        self.memory.len()
-    }
-
     /// One control step from `pose` with `obstacles` (positions now, constant velocity).
     /// The paths are planned around where moving obstacles will be ([`predict`]); the NMPC
     /// keeps d_safe from the obstacles as they move.
@@ -466,13 +430,7 @@ impl Controller {
         // bending finds no passable side on it.
         if let (Plan::Blocked { goal_occupied: false, .. }, true) = (plan, self.routed.is_some())
             && let Some(path) = self.path.as_ref()
-            && {
-                // Squeezing: d_safe from what is settled, `need` from the rest (as the route).
-                let (floor, grow) =
-                    if self.cfg.route.squeeze { (clearance - 0.001, need - clearance) } else { (need - 0.005, 0.0) };
-                self.memory.with_current(planned, grow, false, &mut self.graded);
-                Router::clear(path.points(), &self.graded, floor, self.progress + ROUTE_ESCAPE_M)
-            }
+            && Router::clear(path.points(), planned, need - 0.005, self.progress + ROUTE_ESCAPE_M)
         {
             self.planner.follow(path, self.progress, pose.position());
             plan = Plan::Ready { groups: 0, changed: rerouted, cost: 0.0 };
@@ -839,56 +797,6 @@ mod tests {
         assert!(reached, "goal not reached: at {pose:?}");
         assert!(c.routed(), "the configured line was followed; clearance {least:.3}, at {pose:?}");
         assert!(least >= 0.5 - 1e-3, "clearance {least:.3} m");
-    }
-
-    /// A pocket of posts opening towards the robot, the goal behind its back wall, and a
-    /// sensor that sees only 1.5 m: the back wall comes into view inside the pocket, the
-    /// route leads out and round, and on the way out the back wall leaves the view again.
-    /// Remembered, it is still searched around and the robot goes round to the goal;
-    /// forgotten (`memory_s` = 0), the line looks open again and the robot turns back in,
-    /// to and fro, and does not get there.
-    #[test]
-    fn a_dead_end_seen_once_is_not_driven_into_again() {
-        let run = |memory_s: f64| {
-            let mut cfg = NmpcConfig::untimed();
-            cfg.reference.goal = [3.3, 0.0, 0.0];
-            cfg.constraints.x_max_m = 5.0;
-            cfg.constraints.y_min_m = -2.5;
-            cfg.constraints.y_max_m = 2.5;
-            cfg.route.memory_s = memory_s;
-            let mut posts = Vec::new();
-            for k in 0..=7 {
-                posts.push(Obstacle::fixed(2.2, -1.05 + 0.3 * k as f64, 0.15));
-            }
-            for k in 1..=4 {
-                posts.push(Obstacle::fixed(2.2 - 0.3 * k as f64, -1.05, 0.15));
-                posts.push(Obstacle::fixed(2.2 - 0.3 * k as f64, 1.05, 0.15));
-            }
-            let mut c = Controller::new(cfg);
-            let mut pose = State::default();
-            let mut least = f64::INFINITY;
-            let mut seen = Vec::new();
-            for step in 0..2400 {
-                seen.clear();
-                seen.extend(posts.iter().filter(|o| (pose.x - o.center[0]).hypot(pose.y - o.center[1]) <= 1.5));
-                c.remember(seen.iter().copied());
-                let cmd = c.step(pose, &seen);
-                if cmd.status == SolverStatus::GoalReached {
-                    return (Some(step as f64 * 0.1), least);
-                }
-                pose = crate::model::step(pose, cmd.control, 0.1);
-                for o in &posts {
-                    least = least.min((pose.x - o.center[0]).hypot(pose.y - o.center[1]) - o.radius);
-                }
-            }
-            (None, least)
-        };
-        let (with, least) = run(30.0);
-        assert!(with.is_some(), "remembering, the goal was not reached in 240 s (clearance {least:.3})");
-        assert!(least >= 0.5 - 1e-3, "clearance {least:.3} m");
-        let (without, _) = run(0.0);
-        println!("dead end: remembering {with:?} s (clearance {least:.3} m), forgetting {without:?}");
-        assert!(without.is_none_or(|t| t > with.unwrap() + 20.0), "forgetting: {without:?}, remembering: {with:?}");
     }
 
     /// A person walking at the robot along its line, 0.25 m to the side, at 0.3 m/s: the

@@ -154,7 +154,6 @@ pub mod config;
 pub mod controller;
 pub mod cost;
 pub mod instance;
-pub mod memory;
 pub mod metrics;
 pub mod model;
 pub mod planner;

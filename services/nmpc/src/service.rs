@@ -108,12 +108,7 @@ pub fn control_step(
         return ctl.no_input(None, "no state estimate yet");
     };
     match inputs(est, now_ns, max_age, margin, obstacles) {
-        Ok(pose) => {
-            // One obstacle per entry, in order (inputs): what is not a radar arc is remembered.
-            let kinds = est.tracks().iter().map(|t| t.last_sensor != SensorKind::RadarArc.code());
-            ctl.remember(obstacles.iter().zip(kinds).filter(|(_, keep)| *keep).map(|(o, _)| *o));
-            ctl.step_or_look(pose, obstacles, unresolved(est))
-        }
+        Ok(pose) => ctl.step_or_look(pose, obstacles, unresolved(est)),
         Err(why) => {
             let pose = State::new(est.pose.x, est.pose.y, est.pose.yaw);
             ctl.no_input(Some(pose), why)
@@ -196,29 +191,6 @@ mod tests {
         lidar.stale = stale::LIDAR;
         let c = control_step(&mut ctl, Some(&lidar), now, &mut obs);
         assert!(matches!(c.status, SolverStatus::Solved | SolverStatus::Acceptable), "{c:?}");
-    }
-
-    #[test]
-    fn static_tracks_and_walls_are_remembered_radar_arcs_and_walkers_not() {
-        let now = 10_000 * MS;
-        let mut e = estimate(now - 10 * MS);
-        let entry = |kind: SensorKind, x: f64, vx: f64| ObstacleTrack {
-            last_sensor: kind.code(),
-            position: [x, 1.5],
-            velocity: [vx, 0.0],
-            radius_m: 0.1,
-            ..ObstacleTrack::default()
-        };
-        e.tracks[0] = entry(SensorKind::Lidar, 2.0, 0.0);
-        e.tracks[1] = entry(SensorKind::Structure, 3.0, 0.0);
-        e.tracks[2] = entry(SensorKind::RadarArc, 1.0, 0.0);
-        e.tracks[3] = entry(SensorKind::Lidar, 4.0, 0.3);
-        e.track_count = 4;
-        let mut ctl = Controller::new(NmpcConfig::untimed());
-        let mut obs = Vec::new();
-        control_step(&mut ctl, Some(&e), now, &mut obs);
-        assert_eq!(obs.len(), 4, "all four are obstacles now");
-        assert_eq!(ctl.remembered(), 2, "the post and the wall point are remembered");
     }
 
     #[test]
