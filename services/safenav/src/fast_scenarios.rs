@@ -242,89 +242,12 @@ fn every_shipped_scenario_has_a_test() {
     assert_eq!(shipped, tested, "config/scenarios/*.toml and the tests in fast_scenarios.rs differ");
 }
 
-/// Issue 15's battery: fields of 8 static posts (r 0.1–0.3 m) between start and goal, one
-/// per seed, drawn by the test and kept only if a grid search finds a path that keeps
-/// d_safe + 2 cm from every post and wall. Not tuned to: a failure here is a product bug.
+/// Issue 15's battery ([`crate::battery`], `safenav battery` for all of it): fields of 8
+/// static posts (r 0.1–0.3 m) between start and goal, one per seed, each with a path that
+/// keeps d_safe + 2 cm from every post and wall. Not tuned to: a failure here is a product bug.
 mod post_fields {
-    use super::*;
-    use rand::{Rng, SeedableRng};
-
-    pub const START: [f64; 2] = [0.0, 0.0];
-    pub const GOAL: [f64; 2] = [4.0, 0.0];
-    pub const ARENA: ([f64; 2], [f64; 2]) = ([-1.0, -2.0], [5.5, 2.0]);
-    /// A path must keep this from every surface (m): d_safe and 2 cm for noise.
-    pub const KEEP_M: f64 = 0.52;
-
-    /// (centre, radius) of the posts of field `seed`.
-    pub fn posts(seed: u64) -> Vec<([f64; 2], f64)> {
-        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-        loop {
-            let mut posts: Vec<([f64; 2], f64)> = Vec::new();
-            while posts.len() < 8 {
-                let r = rng.random_range(0.1..0.3);
-                let c = [rng.random_range(0.7..3.4), rng.random_range(-1.0..1.0)];
-                let clear_of = |p: [f64; 2], d: f64| (c[0] - p[0]).hypot(c[1] - p[1]) - r >= d;
-                // Not on the start or the goal, not touching another post.
-                if clear_of(START, 0.75) && clear_of(GOAL, 0.6) && posts.iter().all(|&(q, s)| clear_of(q, s + 0.05)) {
-                    posts.push((c, r));
-                }
-            }
-            if path_exists(&posts) {
-                return posts;
-            }
-        }
-    }
-
-    /// 8-connected grid search (5 cm cells) from start to goal through cells that keep
-    /// [`KEEP_M`] from every post and from the arena's walls.
-    pub fn path_exists(posts: &[([f64; 2], f64)]) -> bool {
-        let h = 0.05;
-        let (lo, hi) = ARENA;
-        let (nx, ny) = (((hi[0] - lo[0]) / h) as usize + 1, ((hi[1] - lo[1]) / h) as usize + 1);
-        let at = |i: usize, j: usize| [lo[0] + i as f64 * h, lo[1] + j as f64 * h];
-        let free = |p: [f64; 2]| {
-            let walls = (p[0] - lo[0]).min(hi[0] - p[0]).min(p[1] - lo[1]).min(hi[1] - p[1]);
-            walls >= KEEP_M && posts.iter().all(|&(c, r)| (p[0] - c[0]).hypot(p[1] - c[1]) - r >= KEEP_M)
-        };
-        let cell = |p: [f64; 2]| (((p[0] - lo[0]) / h).round() as usize, ((p[1] - lo[1]) / h).round() as usize);
-        let (start, goal) = (cell(START), cell(GOAL));
-        let mut seen = vec![false; nx * ny];
-        let mut queue = std::collections::VecDeque::from([start]);
-        seen[start.1 * nx + start.0] = true;
-        while let Some((i, j)) = queue.pop_front() {
-            if (i, j) == goal {
-                return true;
-            }
-            for (di, dj) in [(-1i64, -1i64), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)] {
-                let (a, b) = (i as i64 + di, j as i64 + dj);
-                if a < 0 || b < 0 || a >= nx as i64 || b >= ny as i64 {
-                    continue;
-                }
-                let (a, b) = (a as usize, b as usize);
-                if !seen[b * nx + a] && free(at(a, b)) {
-                    seen[b * nx + a] = true;
-                    queue.push_back((a, b));
-                }
-            }
-        }
-        false
-    }
-
-    /// The field as a scenario file's text.
-    pub fn scenario_text(seed: u64) -> String {
-        let mut s = format!(
-            "name = \"post-field-{seed}\"\ndescription = \"8 random posts, seed {seed}\"\nduration_s = 120.0\n\
-             seed = {seed}\n\n[robot]\nstart = [0.0, 0.0, 0.0]\nradius_m = 0.2\n\n[goal]\nwaypoints = [[4.0, 0.0]]\n\
-             reference_speed_mps = 0.15\n\n[arena]\nmin = [-1.0, -2.0]\nmax = [5.5, 2.0]\n"
-        );
-        for (c, r) in posts(seed) {
-            s += &format!(
-                "\n[[obstacles]]\nshape = \"circle\"\ncenter = [{:.3}, {:.3}]\nradius_m = {r:.3}\n",
-                c[0], c[1]
-            );
-        }
-        s
-    }
+    use crate::battery::{drive_all, verdict};
+    use safenav_runtime::exit;
 
     /// Every field, each for 60 simulated seconds (the posts are passed, or the robot has
     /// halted, well before): never touched, d_safe held within the 3 cm tolerance. Whether
@@ -332,53 +255,16 @@ mod post_fields {
     #[test]
     fn twenty_seeded_post_fields_are_driven_without_contact() {
         let seeds: Vec<u64> = (1..=20).collect();
-        let results = std::sync::Mutex::new(Vec::new());
-        std::thread::scope(|s| {
-            for chunk in seeds.chunks(10) {
-                let results = &results;
-                s.spawn(move || {
-                    for &seed in chunk {
-                        let text = scenario_text(seed);
-                        let path = PathBuf::from(format!("post-field-{seed}.toml"));
-                        let sc: Scenario = safenav_runtime::config::parse(&text, &path).expect("field parses");
-                        let cfg = Configs::for_scenario(&sc).unwrap();
-                        let (rec, outcome) = simulate(&sc, cfg, 60.0, |_, _| {});
-                        let clearance: Vec<f64> = rec.truth.iter().map(|t| t.min_range_m).collect();
-                        let least = clearance.iter().copied().fold(f64::INFINITY, f64::min);
-                        let hits = evaluate::collisions(&clearance, sc.robot.radius_m);
-                        results.lock().unwrap().push((seed, hits, least, outcome.reached, halts(&rec.safety)));
-                    }
-                });
-            }
-        });
-        let mut results = results.into_inner().unwrap();
-        results.sort_by_key(|r| r.0);
-        for (seed, hits, least, reached, halts) in &results {
-            println!("post field {seed:2}: collisions {hits}, clearance {least:.3} m, goal {reached}, halts {halts}");
+        let results = drive_all(&seeds, 60.0, 2, false).expect("fields run");
+        assert_eq!(results.len(), 20);
+        for r in &results {
+            println!(
+                "post field {:2}: collisions {}, clearance {:.3} m, goal {}, halts {}",
+                r.seed, r.collisions, r.clearance_m, r.reached, r.halts
+            );
         }
-        let bad: Vec<_> = results.iter().filter(|r| r.1 > 0 || r.2 < 0.47).collect();
+        let bad: Vec<_> = results.iter().filter(|r| !r.kept()).collect();
         assert!(bad.is_empty(), "fields touched or inside d_safe - 3 cm: {bad:?}");
-    }
-
-    #[test]
-    fn the_grid_check_finds_a_way_round_one_post_and_none_through_a_wall_of_them() {
-        assert!(path_exists(&[([2.0, 0.0], 0.3)]));
-        let wall: Vec<_> = (0..9).map(|k| ([2.0, -2.0 + 0.5 * k as f64], 0.3)).collect();
-        assert!(!path_exists(&wall));
-        let p = posts(1);
-        assert_eq!(p.len(), 8);
-        assert_eq!(p, posts(1), "a seed is one field");
-    }
-
-    /// Writes the fields' scenario files to `SAFENAV_FIELDS_DIR` (for `safenav run`).
-    #[test]
-    #[ignore = "writes files: SAFENAV_FIELDS_DIR=/dir cargo test -p safenav write_post_fields -- --ignored"]
-    fn write_post_fields() {
-        let dir = PathBuf::from(std::env::var("SAFENAV_FIELDS_DIR").expect("SAFENAV_FIELDS_DIR"));
-        std::fs::create_dir_all(&dir).unwrap();
-        let n: u64 = std::env::var("SAFENAV_FIELDS").ok().and_then(|v| v.parse().ok()).unwrap_or(20);
-        for seed in 1..=n {
-            std::fs::write(dir.join(format!("post-field-{seed}.toml")), scenario_text(seed)).unwrap();
-        }
+        assert_eq!(verdict(&results), exit::OK);
     }
 }

@@ -8,6 +8,7 @@
 //! Exit codes: 0 success, 1 nothing received / runtime failure, 2 usage, 69 IPC
 //! unavailable.
 
+mod battery;
 mod checks;
 mod consistency;
 mod coverage;
@@ -120,6 +121,12 @@ enum Command {
     /// (pose, whole state, each component). Writes consistency.json, consistency.md and
     /// nees_mc.png. Exit 0: pose and state consistent; 1: not; 78: bad scenario.
     Consistency(consistency::ConsistencyArgs),
+    /// Issues 15 and 16's battery: N seeded fields of 8 posts between start and goal (each
+    /// with a path keeping d_safe + 2 cm), in fast mode. Per field the goal, collisions,
+    /// least true clearance and halts; writes battery.json, battery.md and the fields'
+    /// scenario files in the out folder. Exit 0: nothing touched and every field kept
+    /// d_safe − 3 cm; 1: not; 2: bad arguments.
+    Battery(battery::BatteryArgs),
     /// Run the EKF and the NMPC again on a run folder's recorded sensor data
     /// (deterministic, open loop: the recorded path) and make its report again, with how
     /// far the replayed estimates and commands are from the recorded ones.
@@ -218,6 +225,7 @@ fn batch(command: Command) -> Result<Result<i32, Box<dyn std::error::Error>>, Bo
     Ok(match command {
         Command::Replay(args) => replay::run(&args),
         Command::Consistency(args) => consistency::run(&args),
+        Command::Battery(args) => battery::run(&args),
         Command::Coverage(args) => Ok(coverage::run(&args)),
         Command::Nmpc(NmpcCommand::Solve { instance, deployed, json }) => nmpc_solve(&instance, deployed, json),
         other => return Err(Box::new(other)),
