@@ -83,10 +83,12 @@ pub fn path_exists(posts: &[([f64; 2], f64)]) -> bool {
 
 /// The field as a scenario file's text.
 pub fn scenario_text(seed: u64) -> String {
+    let (lo, hi) = ARENA;
     let mut s = format!(
         "name = \"post-field-{seed}\"\ndescription = \"8 random posts, seed {seed}\"\nduration_s = 120.0\n\
-         seed = {seed}\n\n[robot]\nstart = [0.0, 0.0, 0.0]\nradius_m = 0.2\n\n[goal]\nwaypoints = [[4.0, 0.0]]\n\
-         reference_speed_mps = 0.15\n\n[arena]\nmin = [-1.0, -2.0]\nmax = [5.5, 2.0]\n"
+         seed = {seed}\n\n[robot]\nstart = [{:?}, {:?}, 0.0]\nradius_m = 0.2\n\n[goal]\nwaypoints = [[{:?}, {:?}]]\n\
+         reference_speed_mps = 0.15\n\n[arena]\nmin = [{:?}, {:?}]\nmax = [{:?}, {:?}]\n",
+        START[0], START[1], GOAL[0], GOAL[1], lo[0], lo[1], hi[0], hi[1]
     );
     for (c, r) in posts(seed) {
         s += &format!("\n[[obstacles]]\nshape = \"circle\"\ncenter = [{:.3}, {:.3}]\nradius_m = {r:.3}\n", c[0], c[1]);
@@ -135,37 +137,52 @@ pub fn drive(seed: u64, limit_s: f64) -> Result<FieldResult, String> {
     })
 }
 
-/// The battery's summary over `results`.
-pub fn summary(results: &[FieldResult]) -> serde_json::Value {
-    let least = results.iter().min_by(|a, b| a.clearance_m.total_cmp(&b.clearance_m));
-    let below = |m: f64| results.iter().filter(|r| r.clearance_m < m).map(|r| r.seed).collect::<Vec<_>>();
-    json!({
-        "fields": results.len(),
-        "reached": results.iter().filter(|r| r.reached).count(),
-        "touched": results.iter().filter(|r| r.collisions > 0).map(|r| r.seed).collect::<Vec<_>>(),
-        "least_clearance_m": least.map(|r| r.clearance_m),
-        "least_clearance_field": least.map(|r| r.seed),
-        "below_tolerated": below(TOLERATED_M),
-        "below_0_48": below(0.48),
-        "halts": results.iter().map(|r| r.halts).sum::<usize>(),
-    })
+/// The battery over all its fields: what a user checks first.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Summary {
+    pub fields: usize,
+    pub reached: usize,
+    /// Seeds of the fields where the robot touched a post.
+    pub touched: Vec<u64>,
+    pub least_clearance_m: Option<f64>,
+    pub least_clearance_field: Option<u64>,
+    /// Seeds of the fields closer than [`TOLERATED_M`], and than 0.48 m.
+    pub below_tolerated: Vec<u64>,
+    pub below_0_48: Vec<u64>,
+    pub halts: usize,
 }
 
-fn markdown(results: &[FieldResult], s: &serde_json::Value, limit_s: f64) -> String {
+/// The battery's summary over `results`.
+pub fn summary(results: &[FieldResult]) -> Summary {
+    let least = results.iter().min_by(|a, b| a.clearance_m.total_cmp(&b.clearance_m));
+    let below = |m: f64| results.iter().filter(|r| r.clearance_m < m).map(|r| r.seed).collect::<Vec<_>>();
+    Summary {
+        fields: results.len(),
+        reached: results.iter().filter(|r| r.reached).count(),
+        touched: results.iter().filter(|r| r.collisions > 0).map(|r| r.seed).collect(),
+        least_clearance_m: least.map(|r| r.clearance_m),
+        least_clearance_field: least.map(|r| r.seed),
+        below_tolerated: below(TOLERATED_M),
+        below_0_48: below(0.48),
+        halts: results.iter().map(|r| r.halts).sum(),
+    }
+}
+
+fn markdown(results: &[FieldResult], s: &Summary, limit_s: f64) -> String {
     let mut md = format!(
         "# Post-field battery\n\n{} fields of 8 posts (each with a path keeping {KEEP_M} m), fast mode, {limit_s} s each.\n\n\
          | reached | touched | least clearance | below {TOLERATED_M} m | below 0.48 m | halts |\n| --- | --- | --- | --- | --- | --- |\n\
          | {} / {} | {} | {:.3} m (field {}) | {} | {} | {} |\n\n\
          | field | goal | time (s) | collisions | clearance (m) | halts |\n| --- | --- | --- | --- | --- | --- |\n",
-        results.len(),
-        s["reached"],
-        results.len(),
-        s["touched"].as_array().map_or(0, |a| a.len()),
-        s["least_clearance_m"].as_f64().unwrap_or(f64::NAN),
-        s["least_clearance_field"],
-        s["below_tolerated"].as_array().map_or(0, |a| a.len()),
-        s["below_0_48"].as_array().map_or(0, |a| a.len()),
-        s["halts"],
+        s.fields,
+        s.reached,
+        s.fields,
+        s.touched.len(),
+        s.least_clearance_m.unwrap_or(f64::NAN),
+        s.least_clearance_field.map_or("null".to_string(), |f| f.to_string()),
+        s.below_tolerated.len(),
+        s.below_0_48.len(),
+        s.halts,
     );
     for r in results {
         md += &format!(
@@ -232,7 +249,7 @@ pub fn run(args: &BatteryArgs) -> Result<i32, Box<dyn std::error::Error>> {
         "seeds": [args.first_seed, last],
         "keep_m": KEEP_M,
         "tolerated_m": TOLERATED_M,
-        "summary": s,
+        "summary": serde_json::to_value(&s)?,
         "runs": results.iter().map(|r| json!({
             "seed": r.seed, "reached": r.reached, "time_to_goal_s": r.time_to_goal_s,
             "collisions": r.collisions, "clearance_m": r.clearance_m, "halts": r.halts,
@@ -257,37 +274,8 @@ pub fn verdict(results: &[FieldResult]) -> i32 {
 
 /// Every seed in fast mode, `jobs` at once, in seed order.
 pub fn drive_all(seeds: &[u64], limit_s: f64, jobs: usize, progress: bool) -> Result<Vec<FieldResult>, String> {
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let done = std::sync::atomic::AtomicUsize::new(0);
-    let mut results: Vec<Option<FieldResult>> = vec![None; seeds.len()];
-    std::thread::scope(|scope| {
-        let workers: Vec<_> = (0..jobs.min(seeds.len()))
-            .map(|_| {
-                scope.spawn(|| {
-                    let mut mine = Vec::new();
-                    loop {
-                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        let Some(&seed) = seeds.get(i) else { break Ok::<_, String>(mine) };
-                        mine.push((i, drive(seed, limit_s)?));
-                        let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-                        if progress {
-                            eprint!("\rbattery: {d}/{} fields   ", seeds.len());
-                        }
-                    }
-                })
-            })
-            .collect();
-        for w in workers {
-            for (i, r) in w.join().map_err(|_| "a field's run panicked".to_string())?? {
-                results[i] = Some(r);
-            }
-        }
-        Ok::<(), String>(())
-    })?;
-    if progress {
-        eprintln!();
-    }
-    Ok(results.into_iter().flatten().collect())
+    let progress = progress.then_some(crate::pool::Progress { label: "battery", unit: "fields" });
+    crate::pool::run_indexed(seeds.len(), jobs, progress, "a field's run panicked", |i| drive(seeds[i], limit_s))
 }
 
 /// Where `battery` writes field `seed`'s scenario under `out`.
@@ -327,10 +315,10 @@ mod tests {
         assert_eq!(verdict(&[ok, touched]), exit::FAILURE);
         assert_eq!(verdict(&[nan]), exit::FAILURE, "no clearance measured is not a pass");
         let s = summary(&[ok, close, touched]);
-        assert_eq!(s["reached"], 2);
-        assert_eq!(s["touched"], json!([3]));
-        assert_eq!(s["below_tolerated"], json!([2]));
-        assert_eq!(s["least_clearance_field"], 2);
+        assert_eq!(s.reached, 2);
+        assert_eq!(s.touched, vec![3]);
+        assert_eq!(s.below_tolerated, vec![2]);
+        assert_eq!(s.least_clearance_field, Some(2));
     }
 
     /// The command end to end on two fields for 5 s: the files a user looks at are there,

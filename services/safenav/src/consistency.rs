@@ -317,50 +317,22 @@ pub fn simulate_seeds(
     jobs: usize,
     progress: bool,
 ) -> Result<Vec<Vec<Sample>>, String> {
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let done = std::sync::atomic::AtomicUsize::new(0);
-    let mut results: Vec<Option<Vec<Sample>>> = vec![None; count];
-    std::thread::scope(|scope| {
-        let workers: Vec<_> = (0..jobs.min(count))
-            .map(|_| {
-                scope.spawn(|| {
-                    let mut mine = Vec::new();
-                    loop {
-                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        if i >= count {
-                            break mine;
-                        }
-                        let mut seeded = sc.clone();
-                        seeded.seed = first + i as u64;
-                        let mut cfg = crate::fast::Configs::for_scenario(&seeded).expect("checked before");
-                        if let Some(e) = ekf {
-                            cfg.ekf = safenav_ekf::config::EkfConfig {
-                                start: cfg.ekf.start,
-                                start_sigma_m: cfg.ekf.start_sigma_m,
-                                ..e.clone()
-                            };
-                        }
-                        let (rec, _) = crate::fast::simulate(&seeded, cfg, limit_s, |_, _| {});
-                        mine.push((i, samples(&rec)));
-                        let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-                        if progress {
-                            eprint!("\r{} consistency: {d}/{count} runs   ", sc.name);
-                        }
-                    }
-                })
-            })
-            .collect();
-        for w in workers {
-            for (i, s) in w.join().map_err(|_| "a Monte-Carlo run panicked".to_string())? {
-                results[i] = Some(s);
-            }
+    let label = format!("{} consistency", sc.name);
+    let progress = progress.then(|| crate::pool::Progress { label: &label, unit: "runs" });
+    crate::pool::run_indexed(count, jobs, progress, "a Monte-Carlo run panicked", |i| {
+        let mut seeded = sc.clone();
+        seeded.seed = first + i as u64;
+        let mut cfg = crate::fast::Configs::for_scenario(&seeded).expect("checked before");
+        if let Some(e) = ekf {
+            cfg.ekf = safenav_ekf::config::EkfConfig {
+                start: cfg.ekf.start,
+                start_sigma_m: cfg.ekf.start_sigma_m,
+                ..e.clone()
+            };
         }
-        Ok::<(), String>(())
-    })?;
-    if progress {
-        eprintln!();
-    }
-    Ok(results.into_iter().flatten().collect())
+        let (rec, _) = crate::fast::simulate(&seeded, cfg, limit_s, |_, _| {});
+        Ok(samples(&rec))
+    })
 }
 
 #[cfg(test)]

@@ -24,6 +24,7 @@ mod latency;
 mod nmpc_config;
 mod output;
 mod plots;
+mod pool;
 mod record;
 mod recording;
 mod replay;
