@@ -59,6 +59,139 @@ pub fn first_number_key(text: &str) -> String {
     panic!("no numeric key in:\n{text}")
 }
 
+/// A numeric leaf of a TOML document: its dotted path (`a.b`, `start[1]`,
+/// `obstacles[0].radius_m`) and whether it is an integer.
+#[derive(Debug, Clone)]
+pub struct Leaf {
+    path: Vec<Step>,
+    pub integer: bool,
+}
+
+#[derive(Debug, Clone)]
+enum Step {
+    Key(String),
+    Index(usize),
+}
+
+impl Leaf {
+    /// As errors name it: `a.b`, `start[1]`, `obstacles[0].radius_m`.
+    pub fn name(&self) -> String {
+        let mut s = String::new();
+        for step in &self.path {
+            match step {
+                Step::Key(k) if s.is_empty() => s.push_str(k),
+                Step::Key(k) => {
+                    s.push('.');
+                    s.push_str(k);
+                }
+                Step::Index(i) => s.push_str(&format!("[{i}]")),
+            }
+        }
+        s
+    }
+}
+
+fn leaves(v: &toml::Value, path: &mut Vec<Step>, out: &mut Vec<Leaf>) {
+    match v {
+        toml::Value::Integer(_) => out.push(Leaf { path: path.clone(), integer: true }),
+        toml::Value::Float(_) => out.push(Leaf { path: path.clone(), integer: false }),
+        toml::Value::Array(a) => {
+            for (i, e) in a.iter().enumerate() {
+                path.push(Step::Index(i));
+                leaves(e, path, out);
+                path.pop();
+            }
+        }
+        toml::Value::Table(t) => {
+            for (k, e) in t {
+                path.push(Step::Key(k.clone()));
+                leaves(e, path, out);
+                path.pop();
+            }
+        }
+        _ => {}
+    }
+}
+
+/// Every integer and float of `root`, in tables and arrays.
+pub fn numeric_leaves(root: &toml::Value) -> Vec<Leaf> {
+    let mut out = Vec::new();
+    leaves(root, &mut Vec::new(), &mut out);
+    out
+}
+
+/// `root` as TOML text with `leaf` set to `value` (comments are not kept).
+pub fn set_leaf(root: &toml::Value, leaf: &Leaf, value: toml::Value) -> String {
+    let mut doc = root.clone();
+    let mut v = &mut doc;
+    for step in &leaf.path {
+        v = match step {
+            Step::Key(k) => v.get_mut(k.as_str()).expect("a leaf's key"),
+            Step::Index(i) => v.get_mut(*i).expect("a leaf's index"),
+        };
+    }
+    *v = value;
+    toml::to_string(&doc).expect("a TOML document serializes")
+}
+
+/// Keys where a value of the "never" list has a meaning, each with the words of the shipped
+/// file (or the scenario format's documentation, `services/sim/src/scenario.rs`) that say
+/// so: a key that lost its documentation fails here.
+pub const DOCUMENTED: &[(&str, &[&str], &str)] = &[
+    ("constraints.x_min_m", &["-inf", "-1e300"], "use inf / -inf for no bound"),
+    ("constraints.x_max_m", &["inf", "1e300"], "use inf / -inf for no bound"),
+    ("constraints.y_min_m", &["-inf", "-1e300"], "use inf / -inf for no bound"),
+    ("constraints.y_max_m", &["inf", "1e300"], "use inf / -inf for no bound"),
+    ("seed", &["i64::MAX"], "any u64"),
+    ("leave_s", &["inf", "1e300"], "inf: never leaves"),
+];
+
+/// Whether `shown` for `leaf` of `file` is a documented meaning, and the documentation says it.
+pub fn documented(file: &str, leaf: &str, shown: &str) -> bool {
+    let last = leaf.rsplit('.').next().unwrap_or(leaf);
+    let doc = if file.starts_with("scenarios/") {
+        std::fs::read_to_string(repo().join("services/sim/src/scenario.rs")).expect("scenario.rs")
+    } else {
+        shipped(file)
+    };
+    DOCUMENTED.iter().any(|(key, values, words)| {
+        let applies = if file.starts_with("scenarios/") { *key == last } else { *key == leaf };
+        if applies && values.contains(&shown) {
+            assert!(doc.contains(words), "{file}: {leaf} = {shown} is said to mean something, but no \"{words}\"");
+            true
+        } else {
+            false
+        }
+    })
+}
+
+/// The values no numeric key may hold unless [`DOCUMENTED`] gives it a meaning: NaN,
+/// ±inf, ±1e300 for floats, the largest i64 for integers. Each with the name tests show.
+pub fn never_values(integer: bool) -> Vec<(&'static str, toml::Value)> {
+    use toml::Value::{Float, Integer};
+    if integer {
+        vec![("i64::MAX", Integer(i64::MAX))]
+    } else {
+        vec![
+            ("nan", Float(f64::NAN)),
+            ("inf", Float(f64::INFINITY)),
+            ("-inf", Float(f64::NEG_INFINITY)),
+            ("1e300", Float(1e300)),
+            ("-1e300", Float(-1e300)),
+        ]
+    }
+}
+
+/// The values a key may refuse or accept by its meaning: 0, -1, and for floats 1e-300.
+pub fn borderline_values(integer: bool) -> Vec<(&'static str, toml::Value)> {
+    use toml::Value::{Float, Integer};
+    if integer {
+        vec![("0", Integer(0)), ("-1", Integer(-1))]
+    } else {
+        vec![("0", Float(0.0)), ("-1", Float(-1.0)), ("1e-300", Float(1e-300))]
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -7,7 +7,9 @@
 //! The parser's side (every config type fuzzed) is `config.rs`.
 
 use safenav_runtime::exit;
-use safenav_tests::broken::{first_number_key, shipped, with_value};
+use safenav_tests::broken::{
+    documented, first_number_key, never_values, numeric_leaves, set_leaf, shipped, with_value,
+};
 use safenav_tests::harness::{TestDomain, bin, ipc_files, wait_until};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -77,6 +79,34 @@ fn every_service_refuses_a_broken_config() {
     }
 }
 
+/// Issue 19, at the binaries: every numeric key of every service's shipped file set to NaN
+/// and to 1e300 (an integer to the largest i64), one at a time. Each start is refused with
+/// exit 78, the file and the key named, nothing started (about 290 starts; the parser's
+/// side, with every value of `never_values`, is `hostile_values.rs`).
+#[test]
+fn every_service_refuses_nan_and_absurd_numbers_in_every_key() {
+    let d = TestDomain::new();
+    let mut cases = 0;
+    for &(svc, extra) in SERVICES {
+        let name = format!("{svc}.toml");
+        let root: toml::Value = toml::from_str(&shipped(&name)).unwrap();
+        let binary = format!("safenav-{svc}");
+        for leaf in numeric_leaves(&root) {
+            for (shown, value) in never_values(leaf.integer) {
+                if !matches!(shown, "nan" | "1e300" | "i64::MAX") || documented(&name, &leaf.name(), shown) {
+                    continue;
+                }
+                let file = write(&d, &format!("{svc}-{}-{shown}.toml", leaf.name()), &set_leaf(&root, &leaf, value));
+                let mut args = vec!["--config", file.to_str().unwrap()];
+                args.extend(extra);
+                expect_refused(&d, &binary, &args, &file, &leaf.name());
+                cases += 1;
+            }
+        }
+    }
+    assert!(cases > 200, "only {cases} cases: the sweep lost its keys");
+}
+
 #[test]
 fn nmpc_refuses_impossible_values() {
     let d = TestDomain::new();
@@ -106,6 +136,30 @@ fn broken_scenarios(d: &TestDomain) -> Vec<(PathBuf, String)> {
         (write(d, "NAN-APPEAR.toml", &person("appear_s = nan")), "people[0].appear_s".to_owned()),
         (write(d, "HUGE-ARENA.toml", &with_value(&text, "arena.max", "[1e12, 1.5]")), "arena.max[0]".to_owned()),
     ]
+}
+
+/// The same sweep over a scenario, at the simulator: every number of the paper's
+/// experiment set to NaN and to 1e300, each refused naming the file and the key.
+#[test]
+fn the_simulator_refuses_nan_and_absurd_numbers_in_every_scenario_key() {
+    let d = TestDomain::new();
+    let links = d.dir().join("links");
+    let name = "scenarios/experiment.toml";
+    let root: toml::Value = toml::from_str(&shipped(name)).unwrap();
+    let mut cases = 0;
+    for leaf in numeric_leaves(&root) {
+        for (shown, value) in never_values(leaf.integer) {
+            if !matches!(shown, "nan" | "1e300") || documented(name, &leaf.name(), shown) {
+                continue;
+            }
+            let file = write(&d, &format!("experiment-{}-{shown}.toml", leaf.name()), &set_leaf(&root, &leaf, value));
+            let args = ["--scenario", file.to_str().unwrap(), "--links", links.to_str().unwrap()];
+            expect_refused(&d, "safenav-sim", &args, &file, &leaf.name());
+            assert!(!links.exists(), "the simulator made its device links despite {}", leaf.name());
+            cases += 1;
+        }
+    }
+    assert!(cases > 30, "only {cases} cases: the sweep lost its keys");
 }
 
 #[test]

@@ -194,7 +194,7 @@ fn nmpc_error(key: &str, value: &str) -> String {
 fn negative_d_safe_names_file_and_key() {
     assert_eq!(
         nmpc_error("constraints.d_safe_m", "-0.1"),
-        format!("{FILE}: key `constraints.d_safe_m`: must be ≥ 0, got -0.1")
+        format!("{FILE}: key `constraints.d_safe_m`: must be in [0, 5], got -0.1")
     );
 }
 

@@ -10,7 +10,7 @@
 use crate::detector::{DetectorConfig, Grid, MAX_PEAKS, Peak};
 use crate::protocol::{BASE_STEP_M, Prf, Response, ResultInfo, SensorConfig, Subsweep, valid_step_length};
 use ipc_types::{Pose2D, RadarDetections, RadarPeak};
-use safenav_runtime::config::{Config, Invalid, in_range};
+use safenav_runtime::config::{Config, Invalid, count_in, in_range, show};
 use serde::Deserialize;
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -88,6 +88,9 @@ impl Config for A121Config {
         if self.baud == 0 {
             return Err(Invalid::new("baud", "must be > 0"));
         }
+        // The rate first: the sensor's own rules would name its `frame_rate`, which is no
+        // key of this file. The link's check needs a valid sensor (its frame size).
+        in_range("frame_rate_hz", self.frame_rate_hz, 0.1, 100.0)?;
         self.validate_sensor()?;
         self.validate_link()?;
         in_range("mount_x_m", self.mount_x_m, -10.0, 10.0)?;
@@ -95,7 +98,7 @@ impl Config for A121Config {
         in_range("mount_yaw_deg", self.mount_yaw_deg, -360.0, 360.0)?;
         in_range("fov_deg", self.fov_deg, 1.0, 180.0)?;
         if !(self.sensitivity > 0.0 && self.sensitivity < 1.0) {
-            return Err(Invalid::new("sensitivity", format!("must be in (0, 1), got {}", self.sensitivity)));
+            return Err(Invalid::new("sensitivity", format!("must be in (0, 1), got {}", show(self.sensitivity))));
         }
         // Both within the measured span: a guard or window longer than the sweep has no
         // point to average (1e300 overflowed the detector's slice index).
@@ -109,6 +112,11 @@ impl Config for A121Config {
                 format!("must be ≥ 100 ms and ≥ 3 frames ({three_frames} ms)"),
             ));
         }
+        // Past a minute is a typo (i64::MAX overflowed the deadline's Instant); a reconnect
+        // period of 0 retried a missing device in a busy loop.
+        count_in("stall_timeout_ms", self.stall_timeout_ms, 100, 60_000)?;
+        count_in("connect_settle_ms", self.connect_settle_ms, 0, 10_000)?;
+        count_in("reconnect_period_ms", self.reconnect_period_ms, 10, 60_000)?;
         Ok(())
     }
 }

@@ -42,7 +42,7 @@
 //! unavailable, 78 on a bad config.
 
 use ipc_types::{AppliedMotion, ControlCommand, GateReason, SafetyMode, SafetyState};
-use safenav_runtime::config::{Config, Invalid, positive};
+use safenav_runtime::config::{Config, Invalid, in_range};
 use serde::Deserialize;
 
 const MS: u64 = 1_000_000;
@@ -81,8 +81,9 @@ impl Default for BaseConfig {
 
 impl Config for BaseConfig {
     fn validate(&self) -> Result<(), Invalid> {
-        positive("wheel_base_m", self.wheel_base_m)?;
-        positive("wheel_radius_m", self.wheel_radius_m)?;
+        // A small robot's geometry: 1e-300 made wheel speeds of 1e300 rad/s, 1e300 made 0.
+        in_range("wheel_base_m", self.wheel_base_m, 0.05, 2.0)?;
+        in_range("wheel_radius_m", self.wheel_radius_m, 0.01, 0.5)?;
         safenav_runtime::config::motion_limits("", self.v_max_mps, self.omega_max_radps)?;
         if self.watchdog_timeout_ms == 0 || self.watchdog_timeout_ms > 1000 {
             return Err(Invalid::new(

@@ -6,7 +6,7 @@
 
 pub mod protocol;
 
-use safenav_runtime::config::{Config, Invalid, in_range};
+use safenav_runtime::config::{Config, Invalid, count_in, in_range};
 use serde::Deserialize;
 
 /// `config/bno055.toml`.
@@ -46,9 +46,12 @@ impl Config for Bno055Config {
         if self.baud == 0 {
             return Err(Invalid::new("baud", "must be > 0"));
         }
-        if self.response_timeout_ms == 0 {
-            return Err(Invalid::new("response_timeout_ms", "must be > 0"));
-        }
+        // A timeout or a pause past a minute is a typo (i64::MAX overflowed the deadline's
+        // Instant); a reconnect period of 0 retried a missing device in a busy loop.
+        count_in("response_timeout_ms", self.response_timeout_ms, 1, 60_000)?;
+        count_in("retries", u64::from(self.retries), 0, 100)?;
+        count_in("max_failed_cycles", u64::from(self.max_failed_cycles), 1, 10_000)?;
+        count_in("reconnect_period_ms", self.reconnect_period_ms, 10, 60_000)?;
         Ok(())
     }
 }

@@ -2,7 +2,7 @@
 
 use crate::filter::FilterNoise;
 use crate::tracker::TrackerConfig;
-use safenav_runtime::config::{Config, Invalid, in_range, positive};
+use safenav_runtime::config::{Config, Invalid, count_in, in_range, positive, positive_at_most};
 use serde::Deserialize;
 
 /// Where the published position and velocity come from.
@@ -77,34 +77,49 @@ impl Config for EkfConfig {
         if self.publish_period_ms == 0 || self.publish_period_ms > 100 {
             return Err(Invalid::new("publish_period_ms", "must be 1..=100 (at least 10 Hz)"));
         }
-        positive("resume_max_age_s", self.resume_max_age_s)?;
-        positive("start_sigma_m", self.start_sigma_m)?;
+        // Every number below finite and bounded: 1e300 noise squared is inf, and the first
+        // update turns the covariance into NaN.
+        positive_at_most("resume_max_age_s", self.resume_max_age_s, 86_400.0)?;
+        in_range("start_sigma_m", self.start_sigma_m, 1e-6, 100.0)?;
+        for (key, v) in [
+            ("imu_max_age_ms", self.imu_max_age_ms),
+            ("lidar_max_age_ms", self.lidar_max_age_ms),
+            ("radar_max_age_ms", self.radar_max_age_ms),
+        ] {
+            count_in(key, v, 0, 60_000)?;
+        }
         if !(self.actuator_lag_s >= 0.0 && self.actuator_lag_s < 2.0) {
             return Err(Invalid::new("actuator_lag_s", "must be 0..2 s"));
         }
         if !(self.imu_rate_delay_ms >= 0.0 && self.imu_rate_delay_ms <= 50.0) {
             return Err(Invalid::new("imu_rate_delay_ms", "must be 0..=50 ms"));
         }
-        positive("filter.accel_mps2", self.filter.accel_mps2)?;
-        positive("filter.gyro_radps", self.filter.gyro_radps)?;
-        positive("filter.yaw_rad", self.filter.yaw_rad)?;
-        positive("filter.command_v_mps", self.filter.command_v_mps)?;
-        positive("filter.yaw_accel", self.filter.yaw_accel)?;
-        positive("filter.yaw_accel_following", self.filter.yaw_accel_following)?;
-        positive("filter.accel_bias_walk", self.filter.accel_bias_walk)?;
-        positive("filter.gate", self.filter.gate)?;
+        let f = &self.filter;
+        in_range("filter.accel_mps2", f.accel_mps2, 1e-6, 100.0)?;
+        in_range("filter.gyro_radps", f.gyro_radps, 1e-7, 10.0)?;
+        in_range("filter.yaw_rad", f.yaw_rad, 1e-6, std::f64::consts::PI)?;
+        in_range("filter.command_v_mps", f.command_v_mps, 1e-6, 10.0)?;
+        in_range("filter.yaw_accel", f.yaw_accel, 1e-6, 1e3)?;
+        in_range("filter.yaw_accel_following", f.yaw_accel_following, 1e-6, 1e3)?;
+        in_range("filter.accel_bias_walk", f.accel_bias_walk, 1e-9, 10.0)?;
+        // A χ² gate below 1 (one σ in one dimension) rejects most good readings.
+        in_range("filter.gate", f.gate, 1.0, 1e3)?;
         if !(self.filter.imu_stamp_sigma_s >= 0.0 && self.filter.imu_stamp_sigma_s <= 0.05) {
             return Err(Invalid::new("filter.imu_stamp_sigma_s", "must be 0..=0.05 s"));
         }
-        positive("tracker.lidar_sigma_m", self.tracker.lidar_sigma_m)?;
-        positive("tracker.radar_sigma_m", self.tracker.radar_sigma_m)?;
+        in_range("tracker.lidar_sigma_m", self.tracker.lidar_sigma_m, 1e-4, 10.0)?;
+        in_range("tracker.radar_sigma_m", self.tracker.radar_sigma_m, 1e-4, 10.0)?;
         positive("tracker.coast_s", self.tracker.coast_s)?;
-        positive("tracker.hidden_velocity_tau_s", self.tracker.hidden_velocity_tau_s)?;
-        positive("tracker.structure_spacing_m", self.tracker.structure_spacing_m)?;
+        positive_at_most("tracker.hidden_velocity_tau_s", self.tracker.hidden_velocity_tau_s, 600.0)?;
+        // Wall points are kept this far apart: 1e-300 would keep every return, 1e300 one.
+        in_range("tracker.structure_spacing_m", self.tracker.structure_spacing_m, 0.01, 10.0)?;
         positive("tracker.birth_range_m", self.tracker.birth_range_m)?;
-        if self.tracker.min_cluster_points == 0 {
-            return Err(Invalid::new("tracker.min_cluster_points", "must be at least 1"));
-        }
+        count_in(
+            "tracker.min_cluster_points",
+            self.tracker.min_cluster_points as u64,
+            1,
+            ipc_types::LIDAR_MAX_POINTS as u64,
+        )?;
         // Every other number, finite and in a range that means something (a NaN width
         // crash-looped a live EKF; a NaN start published NaN states with health "Ok").
         in_range("start[0]", self.start[0], -1e4, 1e4)?;

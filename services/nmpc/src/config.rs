@@ -4,7 +4,7 @@
 use crate::planner::PlannerSettings;
 use crate::problem::{Bounds, ConstraintMode, Potential, SqpSettings, State, Weights};
 use crate::route::RouteSettings;
-use safenav_runtime::config::{Config, Invalid, in_range, non_negative, positive};
+use safenav_runtime::config::{Config, Invalid, count_in, in_range, positive, positive_at_most, show};
 use serde::Deserialize;
 use std::time::Duration;
 
@@ -282,9 +282,7 @@ impl Config for NmpcConfig {
         if l.command_valid_ms == 0 || l.command_valid_ms > 1000 {
             return Err(Invalid::new("loop.command_valid_ms", format!("must be 1..=1000, got {}", l.command_valid_ms)));
         }
-        if l.estimate_max_age_ms == 0 {
-            return Err(Invalid::new("loop.estimate_max_age_ms", "must be > 0"));
-        }
+        count_in("loop.estimate_max_age_ms", l.estimate_max_age_ms, 1, 60_000)?;
         let m = &self.model;
         in_range("model.dt_s", m.dt_s, 1e-3, 1.0)?;
         if m.horizon == 0 || m.horizon > crate::MAX_HORIZON {
@@ -293,36 +291,42 @@ impl Config for NmpcConfig {
                 format!("must be 1..={}, got {}", crate::MAX_HORIZON, m.horizon),
             ));
         }
-        non_negative("model.robot_radius_m", m.robot_radius_m)?;
+        // Every number finite and bounded: a weight of 1e300 squares to inf in the QP.
+        in_range("model.robot_radius_m", m.robot_radius_m, 0.0, 2.0)?;
         let c = &self.cost;
         for (i, w) in c.state_weights.iter().enumerate() {
-            positive(&format!("cost.state_weights[{i}]"), *w)?;
+            positive_at_most(&format!("cost.state_weights[{i}]"), *w, 1e6)?;
         }
         for (i, w) in c.control_weights.iter().enumerate() {
-            positive(&format!("cost.control_weights[{i}]"), *w)?;
+            positive_at_most(&format!("cost.control_weights[{i}]"), *w, 1e6)?;
         }
-        non_negative("cost.lambda", c.lambda)?;
+        in_range("cost.lambda", c.lambda, 0.0, 1e6)?;
         let k = &self.constraints;
-        non_negative("constraints.d_safe_m", k.d_safe_m)?;
+        in_range("constraints.d_safe_m", k.d_safe_m, 0.0, 5.0)?;
         in_range("constraints.position_sigmas", k.position_sigmas, 0.0, 10.0)?;
         in_range("constraints.position_margin_max_m", k.position_margin_max_m, 0.0, 1.0)?;
         safenav_runtime::config::motion_limits("constraints.", k.v_max_mps, k.omega_max_radps)?;
         if c.potential == PotentialKind::Cutoff
-            && !(c.potential_cutoff_m.is_finite() && c.potential_cutoff_m > k.d_safe_m)
+            && !(c.potential_cutoff_m.is_finite() && c.potential_cutoff_m > k.d_safe_m && c.potential_cutoff_m <= 20.0)
         {
             return Err(Invalid::new(
                 "cost.potential_cutoff_m",
-                format!("must be > constraints.d_safe_m ({}), got {}", k.d_safe_m, c.potential_cutoff_m),
+                format!("must be in (constraints.d_safe_m ({}), 20], got {}", k.d_safe_m, show(c.potential_cutoff_m)),
             ));
         }
-        for (key, v) in [("constraints.x_min_m", k.x_min_m), ("constraints.x_max_m", k.x_max_m)] {
-            if v.is_nan() {
-                return Err(Invalid::new(key, "must be a number (±inf for none)"));
-            }
-        }
-        for (key, v) in [("constraints.y_min_m", k.y_min_m), ("constraints.y_max_m", k.y_max_m)] {
-            if v.is_nan() {
-                return Err(Invalid::new(key, "must be a number (±inf for none)"));
+        // A bound may be infinite on its own side only (no bound); +inf as a minimum or
+        // -inf as a maximum leaves no workspace at all.
+        for (key, v, wrong) in [
+            ("constraints.x_min_m", k.x_min_m, f64::INFINITY),
+            ("constraints.x_max_m", k.x_max_m, f64::NEG_INFINITY),
+            ("constraints.y_min_m", k.y_min_m, f64::INFINITY),
+            ("constraints.y_max_m", k.y_max_m, f64::NEG_INFINITY),
+        ] {
+            if v.is_nan() || v == wrong {
+                return Err(Invalid::new(
+                    key,
+                    format!("must be a number (inf / -inf on its own side for none), got {v}"),
+                ));
             }
         }
         if k.x_min_m >= k.x_max_m {
@@ -342,6 +346,7 @@ impl Config for NmpcConfig {
         if r.goal.iter().any(|v| !v.is_finite()) {
             return Err(Invalid::new("reference.goal", "must be finite [x, y, θ]"));
         }
+        in_range("reference.goal[2]", r.goal[2], -std::f64::consts::TAU, std::f64::consts::TAU)?;
         let b = self.bounds();
         if b.position_violation(r.goal[0], r.goal[1]) > 0.0 {
             return Err(Invalid::new("reference.goal", "must lie inside the constraints' x / y bounds"));
@@ -351,18 +356,18 @@ impl Config for NmpcConfig {
                 return Err(Invalid::new(format!("reference.waypoints[{i}]"), "must be finite [x, y]"));
             }
         }
-        positive("reference.goal_tolerance_m", r.goal_tolerance_m)?;
+        positive_at_most("reference.goal_tolerance_m", r.goal_tolerance_m, 10.0)?;
         in_range("reference.lookahead_m", r.lookahead_m, 0.01, 2.0)?;
         let p = &self.planner;
-        non_negative("planner.margin_m", p.margin_m)?;
-        positive("planner.slope", p.slope)?;
+        in_range("planner.margin_m", p.margin_m, 0.0, 5.0)?;
+        positive_at_most("planner.slope", p.slope, 100.0)?;
         in_range("planner.resolution_m", p.resolution_m, 1e-3, 1.0)?;
         positive("planner.lookahead_m", p.lookahead_m)?;
         if p.lookahead_m / p.resolution_m > 20_000.0 {
             return Err(Invalid::new("planner.lookahead_m", "more than 20000 samples: raise planner.resolution_m"));
         }
-        non_negative("planner.hysteresis", p.hysteresis)?;
-        non_negative("planner.preference", p.preference)?;
+        in_range("planner.hysteresis", p.hysteresis, 0.0, 100.0)?;
+        in_range("planner.preference", p.preference, 0.0, 100.0)?;
         in_range("planner.bend_radius_m", p.bend_radius_m, 0.0, 2.0)?;
         let q = &self.route;
         in_range("route.resolution_m", q.resolution_m, 0.01, 0.5)?;
@@ -381,9 +386,9 @@ impl Config for NmpcConfig {
                 format!("must be 1..loop.period_ms ({}), got {}", l.period_ms, s.time_limit_ms),
             ));
         }
-        positive("solver.step_tolerance", s.step_tolerance)?;
-        positive("solver.slack_weight", s.slack_weight)?;
-        positive("solver.infeasibility_tolerance_m", s.infeasibility_tolerance_m)?;
+        positive_at_most("solver.step_tolerance", s.step_tolerance, 1.0)?;
+        positive_at_most("solver.slack_weight", s.slack_weight, 1e9)?;
+        positive_at_most("solver.infeasibility_tolerance_m", s.infeasibility_tolerance_m, 1.0)?;
         if s.qp_max_iterations == 0 {
             return Err(Invalid::new("solver.qp_max_iterations", "must be at least 1"));
         }

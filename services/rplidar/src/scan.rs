@@ -5,7 +5,7 @@
 
 use crate::protocol::Node;
 use ipc_types::{LIDAR_MAX_POINTS, LidarPoint, LidarScan};
-use safenav_runtime::config::{Config, Invalid, in_range, positive};
+use safenav_runtime::config::{Config, Invalid, count_in, in_range, positive_at_most};
 use serde::Deserialize;
 use std::f64::consts::TAU;
 
@@ -63,7 +63,8 @@ impl Config for RplidarConfig {
         in_range("mount_yaw_deg", self.mount_yaw_deg, -360.0, 360.0)?;
         in_range("blind_start_deg", self.blind_start_deg, -360.0, 360.0)?;
         in_range("blind_width_deg", self.blind_width_deg, 0.0, 360.0)?;
-        positive("range_max_m", self.range_max_m)?;
+        // RPLiDARs reach 12–40 m; 1e300 is a typo, not a sensor.
+        positive_at_most("range_max_m", self.range_max_m, 100.0)?;
         in_range("range_min_m", self.range_min_m, 0.0, self.range_max_m)?;
         if self.baud == 0 {
             return Err(Invalid::new("baud", "must be > 0"));
@@ -71,9 +72,10 @@ impl Config for RplidarConfig {
         if self.min_points == 0 || self.min_points > LIDAR_MAX_POINTS {
             return Err(Invalid::new("min_points", format!("must be 1..={LIDAR_MAX_POINTS}")));
         }
-        if self.stall_timeout_ms < 100 {
-            return Err(Invalid::new("stall_timeout_ms", "must be ≥ 100 ms"));
-        }
+        // Past a minute is a typo (i64::MAX overflowed the deadline's Instant); a reconnect
+        // period of 0 retried a missing device in a busy loop.
+        count_in("stall_timeout_ms", self.stall_timeout_ms, 100, 60_000)?;
+        count_in("reconnect_period_ms", self.reconnect_period_ms, 10, 60_000)?;
         Ok(())
     }
 }

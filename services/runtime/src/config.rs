@@ -148,6 +148,21 @@ pub fn in_range(key: &str, v: f64, min: f64, max: f64) -> Result<(), Invalid> {
     }
 }
 
+/// A count or a duration in whole units (ms, points, retries) in `min..=max`.
+pub fn count_in(key: &str, v: u64, min: u64, max: u64) -> Result<(), Invalid> {
+    if (min..=max).contains(&v) { Ok(()) } else { Err(Invalid::new(key, format!("must be in {min}..={max}, got {v}"))) }
+}
+
+/// A length, time or noise figure that must be > 0 and at most `max`: finite, so that no
+/// 1e300 reaches a `Duration`, a square or an allocation.
+pub fn positive_at_most(key: &str, v: f64, max: f64) -> Result<(), Invalid> {
+    if v.is_finite() && v > 0.0 && v <= max {
+        Ok(())
+    } else {
+        Err(Invalid::new(key, format!("must be in (0, {}], got {}", show(max), show(v))))
+    }
+}
+
 impl fmt::Display for Invalid {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(f, "key `{}`: {}", self.key, self.reason)

@@ -10,7 +10,7 @@
 //! name = "experiment"            # default "unnamed"; the report's and run folder's name
 //! description = ""
 //! duration_s = 120.0             # the run ends here if the goal is not reached
-//! seed = 1                       # of every noise source (physics, each sensor)
+//! seed = 1                       # of every noise source (physics, each sensor); any u64
 //! [robot]
 //! start = [0.0, 0.0, 0.0]        # x (m), y (m), yaw (deg)
 //! radius_m = 0.2                 # footprint; clearance is measured from the centre
@@ -37,7 +37,7 @@
 //! radius_m = 0.2
 //! speed_mps = 0.3
 //! appear_s = 0.0                 # present from appear_s until leave_s
-//! leave_s = 1e9
+//! leave_s = 1e9                  # after appear_s; inf: never leaves
 //! patrol = false                 # true: back and forth along the path forever;
 //!                                # false: they stop at its last point
 //! [sensors.lidar]                # the 360° RPLiDAR and the driver's sector filter

@@ -62,7 +62,7 @@ use ipc_types::{
     ControlCommand, SafetyMode, SafetyState, SolverStatus, StateEstimate, StopReason, WATCHED_INPUTS, WatchedInput,
     stale,
 };
-use safenav_runtime::config::{Config, Invalid};
+use safenav_runtime::config::{Config, Invalid, count_in};
 use serde::Deserialize;
 
 const MS: u64 = 1_000_000;
@@ -182,9 +182,6 @@ impl Config for WatchdogConfig {
             ));
         }
         safenav_runtime::config::motion_limits("command.", c.v_max_mps, c.omega_max_radps)?;
-        if c.resume_after == 0 {
-            return Err(Invalid::new("command.resume_after", "must be at least 1"));
-        }
         if self.publish_period_ms == 0 || self.publish_period_ms > c.deadline_ms {
             return Err(Invalid::new(
                 "publish_period_ms",
@@ -212,8 +209,19 @@ impl Config for WatchdogConfig {
                 "must include \"nmpc\": the commander's death stops the robot at once",
             ));
         }
-        if self.estimate.max_age_ms == 0 {
-            return Err(Invalid::new("estimate.max_age_ms", "must be > 0"));
+        // Ages and holds past a minute are typos that watch nothing (i64::MAX overflowed
+        // the age comparison's stamp arithmetic).
+        count_in("estimate.max_age_ms", self.estimate.max_age_ms, 1, 60_000)?;
+        count_in("command.resume_after", u64::from(c.resume_after), 1, 1000)?;
+        count_in("command.invalid_hold_ms", c.invalid_hold_ms, 0, 60_000)?;
+        count_in("command.future_tolerance_ms", c.future_tolerance_ms, 0, c.deadline_ms)?;
+        let s = &self.sensors;
+        for (key, v) in [
+            ("sensors.imu_max_age_ms", s.imu_max_age_ms),
+            ("sensors.lidar_max_age_ms", s.lidar_max_age_ms),
+            ("sensors.radar_max_age_ms", s.radar_max_age_ms),
+        ] {
+            count_in(key, v, 0, 60_000)?;
         }
         Ok(())
     }
