@@ -117,10 +117,10 @@ fn garbage_from_a_foreign_publisher_stops_nothing() {
     let _s = serial();
     let stack = Stack::start();
     let mut o = stack.observer();
-    let _nmpc = stack.nmpc(&[]);
+    let nmpc = stack.nmpc(&[]);
     assert!(o.until_moving(UP), "{}", stack.logs());
-    let _nan = stack.rogue("nmpc", "command", "5", &["--corrupt", "nan"]);
-    let _future = stack.rogue("nmpc", "command", "5", &["--corrupt", "future"]);
+    let nan = stack.rogue("nmpc", "command", "5", &["--corrupt", "nan"]);
+    let future = stack.rogue("nmpc", "command", "5", &["--corrupt", "future"]);
     let from = now_ns();
     o.until(Duration::from_secs(3), |_| false);
     let not_run: Vec<_> = o
@@ -161,4 +161,12 @@ fn garbage_from_a_foreign_publisher_stops_nothing() {
     let ignored = &topics["foreign_ignored"];
     println!("safenav topics: foreign_ignored = {ignored}");
     assert!(ignored["Base"].as_u64().unwrap_or(0) > 0 && ignored["Watchdog"].as_u64().unwrap_or(0) > 0, "{topics}");
+    // And who publishes on the command topic: the genuine one and both foreigners, each
+    // by the pid of its process, though all three call themselves nmpc.
+    let command = topics["topics"].as_array().unwrap().iter().find(|t| t["short"] == "command").expect("command");
+    let by: Vec<&str> = command["published_by"].as_array().unwrap().iter().filter_map(|w| w.as_str()).collect();
+    println!("command published by {by:?}");
+    for p in [nmpc.pid(), nan.pid(), future.pid()] {
+        assert!(by.iter().any(|w| w.ends_with(&format!("(pid {p})"))), "pid {p} not among {by:?}");
+    }
 }

@@ -166,6 +166,23 @@ impl Ipc {
         alive
     }
 
+    /// Every alive node of this domain by its id (as `UniqueNodeId` displays it): its name
+    /// and process id, as "name (pid N)". Who is behind a port (`safenav topics`).
+    pub fn node_owners(&self) -> std::collections::HashMap<String, String> {
+        let mut who = std::collections::HashMap::new();
+        let _ = Node::<Svc>::list(self.node.config(), |state| {
+            if let NodeState::Alive(view) = state {
+                let what = view
+                    .details()
+                    .as_ref()
+                    .map_or_else(|| "<unnamed>".to_owned(), |d| format!("{} (pid {})", d.name(), d.process_id()));
+                who.insert(view.id().to_string(), what);
+            }
+            CallbackProgression::Continue
+        });
+        who
+    }
+
     /// A handle that finds and reclaims dead processes of this domain without borrowing
     /// the node (usable inside the event loop).
     pub fn reaper(&self) -> Reaper {

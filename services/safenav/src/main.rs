@@ -74,7 +74,8 @@ enum NmpcCommand {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// List every topic with its publishers, subscribers and observed rate.
+    /// List every topic with its publishers (the process behind each: name and pid),
+    /// subscribers and observed rate.
     Topics {
         /// How long to observe traffic for the rate (s).
         #[arg(long, default_value_t = 1.0)]
@@ -331,14 +332,27 @@ fn topics(ipc: &Ipc, shutdown: &Shutdown, window: f64, json: bool) -> Result<i32
     let secs = start.elapsed().as_secs_f64().max(1e-9);
     let alive = ipc.alive_nodes();
     let dead = ipc.dead_nodes();
+    // Who publishes each topic: the process behind each publisher's node (issue 18: a
+    // foreign publisher on a control topic shows here by name and pid).
+    let owners = ipc.node_owners();
+    let who = |p: &tap::Ports| -> Vec<String> {
+        let mut w: Vec<String> = p
+            .publisher_nodes
+            .iter()
+            .map(|id| owners.get(id).cloned().unwrap_or_else(|| format!("node {id} (gone)")))
+            .collect();
+        w.sort();
+        w
+    };
     if json {
         let rows: Vec<_> = present
             .iter()
             .zip(counts.iter())
-            .map(|((t, (p, s)), c)| {
+            .map(|((t, p), c)| {
                 serde_json::json!({
                     "topic": t.name, "short": t.short, "type": t.type_name, "size_bytes": t.size,
-                    "publishers": p, "subscribers": s,
+                    "publishers": p.publishers, "subscribers": p.subscribers,
+                    "published_by": who(p),
                     "rate_hz": *c as f64 / secs,
                 })
             })
@@ -355,9 +369,21 @@ fn topics(ipc: &Ipc, shutdown: &Shutdown, window: f64, json: bool) -> Result<i32
             present.len(),
             ipc_types::topics::ALL.len()
         );
-        println!("{:<26} {:<16} {:>7} {:>4} {:>4} {:>9}", "TOPIC", "TYPE", "BYTES", "PUB", "SUB", "RATE Hz");
-        for ((t, (p, s)), c) in present.iter().zip(counts.iter()) {
-            println!("{:<26} {:<16} {:>7} {:>4} {:>4} {:>9.1}", t.name, t.type_name, t.size, p, s, *c as f64 / secs);
+        println!(
+            "{:<26} {:<16} {:>7} {:>4} {:>4} {:>9}  PUBLISHED BY",
+            "TOPIC", "TYPE", "BYTES", "PUB", "SUB", "RATE Hz"
+        );
+        for ((t, p), c) in present.iter().zip(counts.iter()) {
+            println!(
+                "{:<26} {:<16} {:>7} {:>4} {:>4} {:>9.1}  {}",
+                t.name,
+                t.type_name,
+                t.size,
+                p.publishers,
+                p.subscribers,
+                *c as f64 / secs,
+                who(p).join(", ")
+            );
         }
         println!("nodes alive: {}", alive.join(", "));
         if !foreign.is_empty() {

@@ -39,14 +39,28 @@ pub fn open(ipc: &Ipc, name: &str) -> Option<Result<Box<dyn Tap>, IpcError>> {
     ipc_types::with_topic!(info.short, M => typed::<M>(ipc))?.into()
 }
 
-/// Whether the topic exists, and its publisher / subscriber counts (without creating it).
-pub fn ports(ipc: &Ipc, info: &TopicInfo) -> Option<(usize, usize)> {
-    fn probe<M: Message>(ipc: &Ipc) -> Option<(usize, usize)> {
+/// A topic's ports: how many publishers and subscribers, and the node ids (as
+/// `UniqueNodeId` displays them) of the publishers.
+#[derive(Debug, Clone, Default)]
+pub struct Ports {
+    pub publishers: usize,
+    pub subscribers: usize,
+    pub publisher_nodes: Vec<String>,
+}
+
+/// Whether the topic exists, and its ports (without creating it).
+pub fn ports(ipc: &Ipc, info: &TopicInfo) -> Option<Ports> {
+    fn probe<M: Message>(ipc: &Ipc) -> Option<Ports> {
         use iceoryx2::service::port_factory::PortFactory;
         let name = ServiceName::new(M::TOPIC).ok()?;
         let svc = ipc.node().service_builder(&name).publish_subscribe::<M>().open().ok()?;
         let d = svc.dynamic_config();
-        Some((d.number_of_publishers(), d.number_of_subscribers()))
+        let mut publisher_nodes = Vec::new();
+        d.list_publishers(|p| {
+            publisher_nodes.push(p.node_id.to_string());
+            CallbackProgression::Continue
+        });
+        Some(Ports { publishers: d.number_of_publishers(), subscribers: d.number_of_subscribers(), publisher_nodes })
     }
     ipc_types::with_topic!(info.short, M => probe::<M>(ipc)).flatten()
 }
