@@ -78,13 +78,18 @@ pub fn read_capped(path: &Path, max_bytes: u64) -> std::io::Result<String> {
 pub fn parse<T: Config>(text: &str, file: &Path) -> Result<T, ConfigError> {
     let de = toml::Deserializer::new(text);
     let value: T = serde_path_to_error::deserialize(de).map_err(|e| {
-        let key = match e.path().to_string() {
-            k if k == "." => "<top level>".to_owned(),
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        let key = match path {
+            // The TOML reader itself failed (an integer beyond i64, a bad token) before
+            // serde reached a key: the key written at the error's place, if one is.
+            k if k == "." => {
+                inner.span().and_then(|s| key_at(text, s.start)).unwrap_or_else(|| "<top level>".to_owned())
+            }
             // TOML allows an empty quoted key (`'' = 1`): name it as it is written, not as ``.
             k if k.is_empty() => "\"\"".to_owned(),
             k => k,
         };
-        let inner = e.into_inner();
         let (line, column) = inner.span().map(|s| line_column(text, s.start)).unwrap_or((1, 1));
         ConfigError::Parse { file: file.to_owned(), line, column, key, message: inner.message().trim().to_owned() }
     })?;
@@ -94,6 +99,35 @@ pub fn parse<T: Config>(text: &str, file: &Path) -> Result<T, ConfigError> {
 fn check<T: Config>(value: T, file: &Path) -> Result<T, ConfigError> {
     value.validate().map_err(|Invalid { key, reason }| ConfigError::Invalid { file: file.to_owned(), key, reason })?;
     Ok(value)
+}
+
+/// The dotted key whose `key = value` line holds byte `offset` of `text`, under the table
+/// header before it (`[a.b]`; `[[list]]` as `list[i]`, counting its headers): how a reader
+/// error is named when serde never reached the key.
+fn key_at(text: &str, offset: usize) -> Option<String> {
+    let mut section = String::new();
+    let mut arrays: std::collections::HashMap<String, usize> = Default::default();
+    let mut start = 0;
+    for line in text.split_inclusive('\n') {
+        let end = start + line.len();
+        let t = line.trim();
+        if let Some(name) = t.strip_prefix("[[").and_then(|r| r.split("]]").next()) {
+            let name = name.trim().to_owned();
+            let i = arrays.entry(name.clone()).and_modify(|i| *i += 1).or_insert(0);
+            section = format!("{name}[{i}]");
+        } else if let Some(name) = t.strip_prefix('[').and_then(|r| r.split(']').next()) {
+            section = name.trim().to_owned();
+        } else if (start..end).contains(&offset) || (offset == end && end == text.len()) {
+            let (k, _) = t.split_once('=')?;
+            let k = k.trim();
+            if k.is_empty() || k.starts_with('#') {
+                return None;
+            }
+            return Some(if section.is_empty() { k.to_owned() } else { format!("{section}.{k}") });
+        }
+        start = end;
+    }
+    None
 }
 
 fn line_column(text: &str, offset: usize) -> (usize, usize) {
@@ -207,6 +241,16 @@ mod tests {
         let c = p("[limits]\ndeadline_ms = 50\n").unwrap();
         assert_eq!(c.limits, Limits { v_max_mps: 0.15, deadline_ms: 50 });
         assert_eq!(load::<Cfg>(None).unwrap(), Cfg::default());
+    }
+
+    /// A number the TOML reader cannot hold fails before serde reaches its key; it is named
+    /// from the text (issue 19: "key `<top level>`").
+    #[test]
+    fn an_integer_beyond_i64_names_its_key() {
+        let e = p("[limits]\ndeadline_ms = 18446744073709551616\n").unwrap_err().to_string();
+        assert!(e.starts_with("svc.toml:2:") && e.contains("key `limits.deadline_ms`"), "{e}");
+        assert_eq!(key_at("a = 1\n[[o]]\nr = 1\n[[o]]\nr = 99\n", 28).as_deref(), Some("o[1].r"));
+        assert_eq!(key_at("# only a comment\n", 3), None);
     }
 
     #[test]
