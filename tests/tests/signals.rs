@@ -45,3 +45,29 @@ fn a_fast_run_ends_on_the_first_sigint_and_writes_what_it_ran() {
     assert_eq!(report["interrupted"], true, "{report}");
     assert!(report["duration_s"].as_f64().unwrap() < 60.0, "ran on: {}", report["duration_s"]);
 }
+
+/// Every driver streaming from its emulator ends on SIGTERM within 2 s, and its last lines
+/// say it stopped by signal, not that the link failed: the signal interrupts a blocking read
+/// (EINTR), which used to be logged as a link failure and counted in health (issue 19).
+#[test]
+fn a_streaming_driver_stops_on_sigterm_without_a_link_failure() {
+    for (device, driver, streaming) in [
+        ("rplidar", "safenav-rplidar", "RPLiDAR connected"),
+        ("bno055", "safenav-bno055", "NDOF mode"),
+        ("a121", "safenav-a121", "A121 streaming"),
+    ] {
+        let mut r = safenav_tests::rig::Rig::start(device, driver, &[], None);
+        assert!(r.driver.wait_stderr(WITHIN, |e| e.contains(streaming)), "{driver} never streamed:\n{}", r.logs());
+        // Mid-stream, where the driver spends its time in a read.
+        std::thread::sleep(Duration::from_millis(700));
+        let sent = Instant::now();
+        r.driver.signal(libc::SIGTERM);
+        let status = r.driver.wait_timeout(Duration::from_secs(2));
+        let took = sent.elapsed();
+        let log = r.driver.stderr();
+        assert!(status.is_some(), "{driver} still running 2 s after SIGTERM:\n{log}");
+        let after: String = log.lines().skip_while(|l| !l.contains(streaming)).collect::<Vec<_>>().join("\n");
+        assert!(!after.contains("reconnecting"), "{driver} logged a link failure at shutdown ({took:?}):\n{after}");
+        assert!(after.contains("stopped by signal"), "{driver}:\n{log}");
+    }
+}

@@ -179,7 +179,9 @@ impl Driver {
         let mut failures = 0u32;
         while self.rt.shutdown_requested().is_none() {
             let (e, streamed) = self.session();
-            if matches!(e, LinkError::Shutdown) {
+            // A read the shutdown signal interrupted (EINTR) is the shutdown, not a link
+            // failure to log (issue 19).
+            if matches!(e, LinkError::Shutdown) || self.rt.shutdown_requested().is_some() {
                 break;
             }
             // A session that streamed was fine until now: count failures afresh.

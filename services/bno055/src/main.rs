@@ -90,6 +90,9 @@ impl Driver {
         while self.rt.shutdown_requested().is_none() {
             match self.session() {
                 Err(LinkError::Shutdown) => break,
+                // A read the shutdown signal interrupted (EINTR) is the shutdown, not a
+                // link failure to log (issue 19).
+                Err(_) if self.rt.shutdown_requested().is_some() => break,
                 Err(e) => {
                     failures += 1;
                     if matches!(e, LinkError::SystemError(_)) {
