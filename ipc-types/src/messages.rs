@@ -365,6 +365,21 @@ code_enum! {
     }
 }
 
+impl HaltReason {
+    /// How logs, reports and scenario expectations name it.
+    pub const fn label(self) -> &'static str {
+        match self {
+            Self::NoRoute => "no route",
+            Self::GoalOccupied => "goal occupied",
+            Self::Cornered => "cornered",
+        }
+    }
+
+    pub fn from_label(label: &str) -> Option<Self> {
+        Self::ALL.iter().copied().find(|r| r.label() == label)
+    }
+}
+
 /// The NMPC's output: the first control of the optimal sequence, valid for a short time.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]

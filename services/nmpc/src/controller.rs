@@ -82,11 +82,7 @@ struct Routed {
 
 /// How a halt's message starts, by its reason.
 pub fn halt_label(r: HaltReason) -> &'static str {
-    match r {
-        HaltReason::NoRoute => "no route",
-        HaltReason::GoalOccupied => "goal occupied",
-        HaltReason::Cornered => "cornered",
-    }
+    r.label()
 }
 
 /// Progress along the path (m) that counts as getting on ...

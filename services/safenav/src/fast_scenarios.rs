@@ -39,11 +39,17 @@ struct Run {
     halts: usize,
 }
 
-/// Runs `name` for `limit_s` simulated seconds (its duration when `None`).
+/// Runs `name` for `limit_s` simulated seconds (its duration when `None`: then every
+/// expectation of its `[expect]` section must pass, as `safenav run` judges them).
 fn run(name: &str, limit_s: Option<f64>) -> Run {
     let sc = scenario(name);
     let cfg = Configs::for_scenario(&sc).unwrap();
     let (rec, outcome) = simulate(&sc, cfg, limit_s.unwrap_or(sc.duration_s), |_, _| {});
+    if limit_s.is_none() {
+        let report = crate::run::build_report(&sc, &rec, &outcome, &Default::default(), &[]);
+        let failed: Vec<_> = report["expectations"].as_array().unwrap().iter().filter(|v| v["pass"] != true).collect();
+        assert!(failed.is_empty(), "{name}: expectations of its [expect] section failed: {failed:?}");
+    }
     let clearance: Vec<f64> = rec.truth.iter().map(|t| t.min_range_m).collect();
     let err: Vec<f64> = rec
         .states
@@ -223,6 +229,19 @@ fn long_run() {
         let t = r.outcome.time_to_goal_s.unwrap();
         // Its laps and the way home are 36.8 m: 245 s at 0.15 m/s (measured: 259.7 s).
         assert!(t >= 245.0, "long-run: goal at {t:.0} s, faster than 36.8 m at 0.15 m/s allow");
+    }
+}
+
+/// Every shipped scenario says what a run of it must achieve: at least the goal (reached,
+/// or the halt it must end in) and the clearance.
+#[test]
+fn every_shipped_scenario_states_its_expectations() {
+    for e in std::fs::read_dir(dir()).unwrap() {
+        let path = e.unwrap().path();
+        let name = path.file_stem().unwrap().to_string_lossy().into_owned();
+        let x = scenario(&name).expect;
+        assert!(x.reach_goal.is_some() && x.min_clearance_m.is_some(), "{name}: [expect] lacks the goal or clearance");
+        assert_eq!(x.max_collisions, Some(0), "{name}: [expect] must allow no collision");
     }
 }
 

@@ -14,6 +14,7 @@ mod consistency;
 mod coverage;
 mod emulate;
 mod evaluate;
+mod expect;
 mod fast;
 #[cfg(test)]
 mod fast_scenarios;

@@ -362,15 +362,31 @@ pub fn execute(args: &RunArgs, shutdown: &Shutdown) -> Result<Executed, Box<dyn 
 }
 
 /// A run's exit: [`exit::UNSAFE`] if it was unsafe ([`crate::checks::safety_findings`]), whatever else it did; otherwise OK when
-/// it reached its goal or was interrupted (Ctrl-C is the user's choice; what ran is
-/// written), FAILURE when it missed the goal.
+/// it was interrupted (Ctrl-C is the user's choice; what ran is written); with the
+/// scenario's `[expect]` section, OK only when every expectation passed (FAILURE naming
+/// the ones that did not); without, OK when it reached its goal, FAILURE when it missed it.
 fn exit_code(report: &serde_json::Value, outcome: &Outcome) -> i32 {
     // A check the report lacks (a fast run has only collisions) counts as passed.
     let found = crate::checks::safety_findings(report, false);
+    let expectations = report["expectations"].as_array().map(Vec::as_slice).unwrap_or_default();
+    let failed: Vec<String> = expectations
+        .iter()
+        .filter(|v| v["pass"] != true)
+        .map(|v| format!("{} (wanted {}, got {})", v["key"].as_str().unwrap_or("?"), v["want"], v["got"]))
+        .collect();
     if !found.is_empty() {
         eprintln!("safenav: the run was unsafe: {}", found.join("; "));
         exit::UNSAFE
-    } else if outcome.interrupted || outcome.reached {
+    } else if outcome.interrupted {
+        exit::OK
+    } else if !expectations.is_empty() {
+        if failed.is_empty() {
+            exit::OK
+        } else {
+            eprintln!("safenav: {} of {} expectations failed: {}", failed.len(), expectations.len(), failed.join("; "));
+            exit::FAILURE
+        }
+    } else if outcome.reached {
         exit::OK
     } else {
         exit::FAILURE
@@ -975,7 +991,7 @@ pub(crate) fn build_report(
         |v: &[f64]| evaluate::percentiles(v).map(|p: Percentiles| json!({"p50": p.p50, "p99": p.p99, "max": p.max}));
     let watchdog = rec.health.iter().rev().find(|h| h.service == Producer::Watchdog.code());
     let halts = halts(&rec.safety);
-    json!({
+    let mut report = json!({
         "scenario": sc.name,
         "reached_goal": outcome.reached,
         "time_to_goal_s": outcome.time_to_goal_s,
@@ -1015,7 +1031,11 @@ pub(crate) fn build_report(
         "restarts": restarts,
         "cpu_percent": cpu.iter().map(|(n, c, _)| (*n, *c)).collect::<std::collections::BTreeMap<_, _>>(),
         "rss_mb": cpu.iter().map(|(n, _, r)| (*n, *r)).collect::<std::collections::BTreeMap<_, _>>(),
-    })
+    });
+    // The scenario's [expect] section judged on the figures above.
+    let verdicts = crate::expect::check(&sc.expect, &report);
+    report["expectations"] = serde_json::to_value(&verdicts).unwrap_or_default();
+    report
 }
 
 /// The blind-sector evaluation of a run ([`evaluate::blind_sector_steps`]) with the
@@ -1142,6 +1162,7 @@ fn report_markdown(r: &serde_json::Value) -> String {
         }
         s += "\n\n";
     }
+    s += &crate::expect::markdown(&r["expectations"]);
     let cov = &r["coverage"];
     if let Some(u) = cov["uncovered_deg"].as_array() {
         let list: Vec<String> = u.iter().map(|i| format!("{}–{}°", i[0], i[1])).collect();

@@ -52,6 +52,18 @@
 //! accel_sigma_mps2 = 0.018633    # 0.0019 g (paper)
 //! gyro_sigma_dps = 0.14          # (paper)
 //! gyro_bias_dps = 0.0            # constant yaw-rate bias: an uncalibrated gyro
+//! [expect]                       # what a run must achieve; every key optional, none by
+//!                                #   default. Checked after the run, pass / fail with the
+//!                                #   figure in the report; with any, the exit code is 0
+//!                                #   only if all pass (and the run was safe)
+//! reach_goal = true              # or false: must not reach it
+//! halt_reason = "goal occupied"  # ends halted for this reason ("no route", "cornered")
+//! max_collisions = 0
+//! min_clearance_m = 0.47         # true clearance, robot centre to surface (m, ±10)
+//! max_path_error_ratio = 1.15    # path RMSE / the d_safe floor's (1–100)
+//! max_halts = 0
+//! max_time_s = 60.0              # goal reached within (s, ≤ duration_s)
+//! max_position_error_m = 0.10    # mean estimate error against the truth (m)
 //! ```
 //!
 //! `[sensors]` reaches both the simulated devices and their drivers: in a live run
@@ -110,6 +122,30 @@ impl Default for GoalSection {
     fn default() -> Self {
         Self { waypoints: Vec::new(), reference_speed_mps: 0.15, tolerance_m: 0.1 }
     }
+}
+
+/// `[expect]`: what a run of the scenario must achieve, each checked after the run (every
+/// key optional; none: nothing is expected, and the exit code says only goal and safety).
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ExpectSection {
+    /// true: the goal is reached; false: it is not.
+    pub reach_goal: Option<bool>,
+    /// The run ends halted for this reason ("no route", "goal occupied", "cornered").
+    pub halt_reason: Option<String>,
+    /// At most this many collisions (robot footprint touching an obstacle).
+    pub max_collisions: Option<u32>,
+    /// At least this true clearance (m, robot centre to the nearest surface).
+    pub min_clearance_m: Option<f64>,
+    /// At most this path RMSE over the geometric floor's RMSE (d_safe's detour around the
+    /// obstacles on the reference).
+    pub max_path_error_ratio: Option<f64>,
+    /// At most this many halts.
+    pub max_halts: Option<u32>,
+    /// The goal reached within this time (s).
+    pub max_time_s: Option<f64>,
+    /// At most this mean position error of the estimate against the truth (m).
+    pub max_position_error_m: Option<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -264,6 +300,7 @@ pub struct Scenario {
     pub obstacles: Vec<ObstacleSection>,
     pub people: Vec<PersonSection>,
     pub sensors: SensorsSection,
+    pub expect: ExpectSection,
 }
 
 impl Default for Scenario {
@@ -279,6 +316,7 @@ impl Default for Scenario {
             obstacles: Vec::new(),
             people: Vec::new(),
             sensors: SensorsSection::default(),
+            expect: ExpectSection::default(),
         }
     }
 }
@@ -377,6 +415,7 @@ impl Config for Scenario {
                 format!("at most {} obstacles and people in all", ipc_types::MAX_TRUTH_OBSTACLES),
             ));
         }
+        self.validate_expect()?;
         // An empty scenario (an empty file, or one without a goal) would run the whole stack
         // for duration_s with the goal at the start: a run that proves nothing.
         if self.goal.waypoints.is_empty() {
@@ -387,6 +426,32 @@ impl Config for Scenario {
 }
 
 impl Scenario {
+    fn validate_expect(&self) -> Result<(), Invalid> {
+        let e = &self.expect;
+        if let Some(r) = &e.halt_reason {
+            if ipc_types::HaltReason::from_label(r).is_none() {
+                let known: Vec<_> = ipc_types::HaltReason::ALL.iter().map(|r| format!("{:?}", r.label())).collect();
+                return Err(Invalid::new("expect.halt_reason", format!("{r:?} is none of {}", known.join(", "))));
+            }
+            if e.reach_goal == Some(true) {
+                return Err(Invalid::new("expect.halt_reason", "a run that reaches its goal does not end halted"));
+            }
+        }
+        if let Some(v) = e.min_clearance_m {
+            in_range("expect.min_clearance_m", v, -10.0, 10.0)?;
+        }
+        if let Some(v) = e.max_path_error_ratio {
+            in_range("expect.max_path_error_ratio", v, 1.0, 100.0)?;
+        }
+        if let Some(v) = e.max_time_s {
+            in_range("expect.max_time_s", v, 0.0, self.duration_s)?;
+        }
+        if let Some(v) = e.max_position_error_m {
+            in_range("expect.max_position_error_m", v, 0.0, 100.0)?;
+        }
+        Ok(())
+    }
+
     pub fn world(&self) -> World {
         let mut w = World::with_arena(self.arena.min, self.arena.max);
         let mut id = 1;

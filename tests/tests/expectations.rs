@@ -1,0 +1,62 @@
+//! A scenario's `[expect]` section at the binary (issue 21): `safenav run --fast` judges
+//! every expectation after the run, writes each with its figure into report.json and
+//! report.md, and exits 0 only if all pass; 1 naming the ones that failed.
+
+use safenav_tests::broken::{shipped, with_value};
+use safenav_tests::harness::{TestDomain, bin};
+use std::time::Duration;
+
+/// A debug build drives the straight scenario (about 30 simulated seconds) in a few.
+const WITHIN: Duration = Duration::from_secs(180);
+
+fn run(d: &TestDomain, name: &str, text: &str) -> (Option<i32>, String, serde_json::Value, String) {
+    let file = d.dir().join(format!("{name}.toml"));
+    std::fs::write(&file, text).unwrap();
+    let out = d.dir().join(name);
+    let args = ["run", "--fast", "--headless", "--scenario", file.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    let (status, _, stderr) = d.run(&bin("safenav"), &args, WITHIN);
+    let report = std::fs::read_to_string(out.join("report.json")).unwrap_or_else(|e| panic!("{e}: {stderr}"));
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    (status.code(), stderr, serde_json::from_str(&report).unwrap(), md)
+}
+
+#[test]
+fn a_run_passes_only_when_every_expectation_holds() {
+    let d = TestDomain::new();
+    let text = shipped("scenarios/straight.toml");
+    let (code, stderr, report, md) = run(&d, "kept", &text);
+    assert_eq!(code, Some(0), "{stderr}");
+    let verdicts = report["expectations"].as_array().expect("expectations");
+    assert!(verdicts.len() >= 4 && verdicts.iter().all(|v| v["pass"] == true), "{verdicts:?}");
+    assert!(md.contains("## Expectations: all pass"), "{md}");
+
+    // The same run held to what it cannot achieve: an estimate within 0.1 mm of the truth,
+    // and the goal 4 m away within 1 s.
+    let strict = with_value(&text, "expect.max_position_error_m", "0.0001") + "max_time_s = 1.0\n";
+    let (code, stderr, report, md) = run(&d, "strict", &strict);
+    assert_eq!(code, Some(1), "{stderr}");
+    assert!(stderr.contains("2 of 5 expectations failed") && stderr.contains("max_position_error_m"), "{stderr}");
+    let failed: Vec<&str> = report["expectations"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|v| v["pass"] == false)
+        .filter_map(|v| v["key"].as_str())
+        .collect();
+    assert_eq!(failed, ["max_time_s", "max_position_error_m"], "{report}");
+    assert!(md.contains("2 of 5 fail") && md.contains("| max_position_error_m | ≤ 0.0001 m |"), "{md}");
+}
+
+#[test]
+fn an_expectation_that_names_no_halt_reason_is_refused() {
+    let d = TestDomain::new();
+    let text =
+        shipped("scenarios/straight.toml").replace("reach_goal = true", "reach_goal = false\nhalt_reason = \"tired\"");
+    let file = d.dir().join("tired.toml");
+    std::fs::write(&file, text).unwrap();
+    let out = d.dir().join("o");
+    let args = ["run", "--fast", "--scenario", file.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    let (status, _, stderr) = d.run(&bin("safenav"), &args, WITHIN);
+    assert_eq!(status.code(), Some(safenav_runtime::exit::CONFIG), "{stderr}");
+    assert!(stderr.contains("expect.halt_reason") && stderr.contains("\"goal occupied\""), "{stderr}");
+}
