@@ -60,3 +60,34 @@ fn an_expectation_that_names_no_halt_reason_is_refused() {
     assert_eq!(status.code(), Some(safenav_runtime::exit::CONFIG), "{stderr}");
     assert!(stderr.contains("expect.halt_reason") && stderr.contains("\"goal occupied\""), "{stderr}");
 }
+
+/// `safenav check` over a folder: one scenario that holds, one held to what it cannot do,
+/// then a broken file, which is named before anything runs.
+#[test]
+fn check_runs_a_suite_and_passes_only_if_every_scenario_does() {
+    let d = TestDomain::new();
+    let suite = d.dir().join("suite");
+    std::fs::create_dir(&suite).unwrap();
+    let text = shipped("scenarios/straight.toml");
+    std::fs::write(suite.join("a-straight.toml"), &text).unwrap();
+    let strict = with_value(&text, "name", "\"too-strict\"") + "max_time_s = 1.0\n";
+    std::fs::write(suite.join("b-strict.toml"), strict).unwrap();
+    let out = d.dir().join("check");
+    let args = ["check", "--headless", "--json", "--out", out.to_str().unwrap(), suite.to_str().unwrap()];
+    let (status, stdout, stderr) = d.run(&bin("safenav"), &args, WITHIN);
+    assert_eq!(status.code(), Some(1), "{stderr}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("check.json on stdout");
+    assert_eq!((v["passed"].as_u64(), v["failed"].as_u64()), (Some(1), Some(1)), "{v}");
+    assert_eq!(v["scenarios"][0]["scenario"], "straight");
+    assert_eq!(v["scenarios"][1]["pass"], false);
+    let md = std::fs::read_to_string(out.join("check.md")).unwrap();
+    assert!(md.contains("1 of 2 scenarios pass") && md.contains("| too-strict | max_time_s |"), "{md}");
+
+    std::fs::write(suite.join("c-broken.toml"), "duration_s = \"long\"\n").unwrap();
+    let out2 = d.dir().join("check2");
+    let args = ["check", "--headless", "--out", out2.to_str().unwrap(), suite.to_str().unwrap()];
+    let (status, _, stderr) = d.run(&bin("safenav"), &args, WITHIN);
+    assert_eq!(status.code(), Some(safenav_runtime::exit::CONFIG), "{stderr}");
+    assert!(stderr.contains("c-broken.toml") && stderr.contains("duration_s"), "{stderr}");
+    assert!(!out2.exists(), "a refused suite wrote its folder");
+}

@@ -9,6 +9,7 @@
 //! unavailable.
 
 mod battery;
+mod check;
 mod checks;
 mod consistency;
 mod coverage;
@@ -130,6 +131,11 @@ enum Command {
     /// scenario files in the out folder. Exit 0: nothing touched and every field kept
     /// d_safe − 3 cm; 1: not; 2: bad arguments.
     Battery(battery::BatteryArgs),
+    /// Run a suite of scenarios in fast mode (files, or folders of *.toml; default
+    /// config/scenarios), each judged by its own [expect] section; one table of every
+    /// expectation with its figure, check.json and check.md in the out folder. Exit 0: all
+    /// pass; 1: any fails (or states no expectations); 78: a scenario file is broken.
+    Check(check::CheckArgs),
     /// Run the EKF and the NMPC again on a run folder's recorded sensor data
     /// (deterministic, open loop: the recorded path) and make its report again, with how
     /// far the replayed estimates and commands are from the recorded ones.
@@ -229,6 +235,7 @@ fn batch(command: Command) -> Result<Result<i32, Box<dyn std::error::Error>>, Bo
         Command::Replay(args) => replay::run(&args),
         Command::Consistency(args) => consistency::run(&args),
         Command::Battery(args) => battery::run(&args),
+        Command::Check(args) => check::run(&args),
         Command::Coverage(args) => Ok(coverage::run(&args)),
         Command::Nmpc(NmpcCommand::Solve { instance, deployed, json }) => nmpc_solve(&instance, deployed, json),
         other => return Err(Box::new(other)),
