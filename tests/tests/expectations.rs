@@ -91,3 +91,19 @@ fn check_runs_a_suite_and_passes_only_if_every_scenario_does() {
     assert!(stderr.contains("c-broken.toml") && stderr.contains("duration_s"), "{stderr}");
     assert!(!out2.exists(), "a refused suite wrote its folder");
 }
+
+/// A fast run keeps its cores' logs (issue 21; issue 16: "in fast mode the reason for a
+/// halt is nowhere"): goal-occupied ends halted, passes its expectations (the halt it
+/// expects among them), and logs/nmpc.log says why, at its simulated time.
+#[test]
+fn a_fast_run_logs_why_it_halted() {
+    let d = TestDomain::new();
+    let (code, stderr, report, _) = run(&d, "goal-occupied", &shipped("scenarios/goal-occupied.toml"));
+    assert_eq!(code, Some(0), "{stderr}");
+    let halt = report["expectations"].as_array().unwrap().iter().find(|v| v["key"] == "halt_reason").cloned();
+    assert_eq!(halt.map(|v| v["pass"].clone()), Some(serde_json::json!(true)), "{report}");
+    let log = std::fs::read_to_string(d.dir().join("goal-occupied/logs/nmpc.log")).unwrap();
+    let line = log.lines().find(|l| l.contains("goal occupied")).unwrap_or_else(|| panic!("no halt line:\n{log}"));
+    assert!(line.contains("WARN") && line.contains("sim{t=") && line.contains("stop at ("), "{line}");
+    assert!(!stderr.contains("goal occupied"), "the cores' lines belong in logs/, not on the terminal:\n{stderr}");
+}

@@ -3,7 +3,7 @@
 use clap::Parser;
 use iceoryx2::prelude::*;
 use ipc_types::{ControlCommand, HealthState, MAX_TRACKS, Producer, SolverStatus, StateEstimate, now_ns};
-use safenav_nmpc::service::{Counters, control_step, fill_command};
+use safenav_nmpc::service::{Counters, StatusLog, control_step, fill_command};
 use safenav_nmpc::{Controller, NmpcConfig};
 use safenav_runtime::ipc::IpcError;
 use safenav_runtime::service::{CommonArgs, Exit, Runtime, start_service};
@@ -49,7 +49,7 @@ fn run(rt: &mut Runtime, cfg: NmpcConfig) -> Result<Exit, IpcError> {
     let mut latest: Option<StateEstimate> = None;
     let mut obstacles = Vec::with_capacity(MAX_TRACKS);
     let mut counters = Counters::default();
-    let mut last_status: Option<SolverStatus> = None;
+    let mut status_log = StatusLog::default();
     let mut last_publish_ns: Option<u64> = None;
     rt.ready();
     tracing::info!(
@@ -81,23 +81,7 @@ fn run(rt: &mut Runtime, cfg: NmpcConfig) -> Result<Exit, IpcError> {
         }
         let cmd = control_step(&mut ctl, latest.as_ref(), now_ns(), &mut obstacles);
         counters.count(cmd.status);
-        // Log changes of what the robot does (moving, or which kind of stop), not every
-        // Solved ↔ Acceptable flip.
-        let class = |s: SolverStatus| if s == SolverStatus::Acceptable { SolverStatus::Solved } else { s };
-        if last_status.map(class) != Some(class(cmd.status)) {
-            match cmd.status {
-                SolverStatus::Solved | SolverStatus::Acceptable => tracing::info!(status = %cmd.status, "moving"),
-                SolverStatus::GoalReached => tracing::info!("goal reached"),
-                _ => {
-                    // Where the robot believed it was and what it avoided: a halt must be
-                    // explainable from the journal alone.
-                    let at = ctl.predicted().first().map(|p| format!("({:.3}, {:.3}, {:.3})", p.x, p.y, p.theta));
-                    let at = at.unwrap_or_else(|| "unknown".into());
-                    tracing::warn!(status = %cmd.status, obstacles = obstacles.len(), "stop at {at}: {}", cmd.message)
-                }
-            }
-        }
-        last_status = Some(cmd.status);
+        status_log.step(&cmd, ctl.predicted(), obstacles.len());
         let predicted = ctl.predicted();
         let est = latest.as_ref();
         let sent = commands.publish_with(|m| fill_command(m, &cmd, predicted, est, now_ns() + valid_ns));

@@ -116,6 +116,33 @@ pub fn control_step(
     }
 }
 
+/// Logs the changes of what the robot does (moving, at the goal, which kind of stop), not
+/// every Solved ↔ Acceptable flip: a stop with where the robot believed it was and how many
+/// obstacles it avoided, so that a halt is explainable from the log alone. The same lines
+/// in a live run's journal and a fast run's `logs/nmpc.log`.
+#[derive(Debug, Default)]
+pub struct StatusLog {
+    last: Option<SolverStatus>,
+}
+
+impl StatusLog {
+    pub fn step(&mut self, cmd: &Command, predicted: &[State], obstacles: usize) {
+        let class = |s: SolverStatus| if s == SolverStatus::Acceptable { SolverStatus::Solved } else { s };
+        if self.last.map(class) != Some(class(cmd.status)) {
+            match cmd.status {
+                SolverStatus::Solved | SolverStatus::Acceptable => tracing::info!(status = %cmd.status, "moving"),
+                SolverStatus::GoalReached => tracing::info!("goal reached"),
+                _ => {
+                    let at = predicted.first().map(|p| format!("({:.3}, {:.3}, {:.3})", p.x, p.y, p.theta));
+                    let at = at.unwrap_or_else(|| "unknown".into());
+                    tracing::warn!(status = %cmd.status, obstacles, "stop at {at}: {}", cmd.message)
+                }
+            }
+        }
+        self.last = Some(cmd.status);
+    }
+}
+
 /// Writes `cmd` into the message (not the header's seq / stamp / producer, which the
 /// publisher sets): the stamps of the estimate it answers, the command, its status, cost,
 /// timing and the predicted poses (at most [`MAX_PREDICTED`]), and `valid_until_ns`.

@@ -92,6 +92,38 @@ where
     }
 }
 
+/// Runs `f` with its thread's events going to files only: an event whose target starts
+/// with a prefix of `targets` to `dir/FILE` (INFO and above, no colour, no wall time: a fast
+/// run is on simulated time, which its spans give), any other nowhere. What a fast run's
+/// cores log lands in its `logs/` as a live run's services' lines do, and the terminal
+/// keeps the tool's own lines.
+pub fn to_files<R>(
+    dir: &std::path::Path,
+    targets: &[(&'static str, &str)],
+    f: impl FnOnce() -> R,
+) -> std::io::Result<R> {
+    use tracing_subscriber::Layer;
+    use tracing_subscriber::filter::filter_fn;
+    let mut layers = Vec::new();
+    for &(prefix, file) in targets {
+        let path = dir.join(file);
+        let w = std::fs::File::create(&path)
+            .map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", path.display())))?;
+        layers.push(
+            tracing_subscriber::fmt::layer()
+                .with_ansi(false)
+                .without_time()
+                .with_writer(std::sync::Mutex::new(w))
+                .with_filter(filter_fn(move |m| {
+                    m.is_span() || (m.target().starts_with(prefix) && *m.level() <= Level::INFO)
+                }))
+                .boxed(),
+        );
+    }
+    let subscriber = tracing_subscriber::registry().with(layers);
+    Ok(tracing::subscriber::with_default(subscriber, f))
+}
+
 /// The syslog priority journald reads from a line's `<N>` prefix (sd-daemon(3)).
 pub fn syslog_priority(level: Level) -> u8 {
     match level {

@@ -22,7 +22,7 @@ use safenav_ekf::config::EkfConfig;
 use safenav_ekf::estimator::Estimator;
 use safenav_nmpc::config::NmpcConfig;
 use safenav_nmpc::controller::Controller;
-use safenav_nmpc::service::{control_step, fill_command};
+use safenav_nmpc::service::{StatusLog, control_step, fill_command};
 use safenav_rplidar::scan::Assembler;
 use safenav_sim::emulator::rplidar::{RplidarConfig as LidarDeviceConfig, standard_node};
 use safenav_sim::robot::{Drive, Robot};
@@ -171,10 +171,13 @@ pub fn simulate_until(
     let mut reached = None;
     let mut interrupted = false;
     let mut tick: u64 = 0;
+    let mut status_log = StatusLog::default();
     loop {
         let now = EPOCH_NS + tick * PHYSICS_DT_NS;
         let t = (now - EPOCH_NS) as f64 / 1e9;
         let ms = tick * 5; // simulated milliseconds
+        // What the cores log in this step carries its simulated time (`logs/` of a fast run).
+        let _step = tracing::info_span!("sim", t = format_args!("{t:.3}")).entered();
 
         // Physics up to now, on what the base decided a step ago: everything stamped `now`
         // (truth, sensors) sees the robot at `now`, and a command applied now moves the
@@ -194,6 +197,7 @@ pub fn simulate_until(
         let mut verdict_due = ms.is_multiple_of(20);
         if ms.is_multiple_of(100) {
             let cmd = control_step(&mut ctl, latest_estimate.as_ref(), now, &mut obstacles);
+            status_log.step(&cmd, ctl.predicted(), obstacles.len());
             let mut msg = ControlCommand::default();
             fill_command(&mut msg, &cmd, ctl.predicted(), latest_estimate.as_ref(), now + 100 * MS);
             msg.header = Header {

@@ -31,7 +31,11 @@ pub fn run_indexed<T: Send>(
                         if i >= count {
                             break Ok::<_, String>(mine);
                         }
-                        mine.push((i, work(i)?));
+                        // A batch's figures are its output: what its runs' cores log (a
+                        // halt, a reset) would bury the progress line, hundreds of times.
+                        let r =
+                            tracing::subscriber::with_default(tracing::subscriber::NoSubscriber::default(), || work(i));
+                        mine.push((i, r?));
                         let d = done.fetch_add(1, Ordering::Relaxed) + 1;
                         if let Some(p) = &progress {
                             eprint!("\r{}: {d}/{count} {}   ", p.label, p.unit);

@@ -459,30 +459,43 @@ fn run_fast(
     let limit = args.timeout.unwrap_or(sc.duration_s);
     let headless = args.headless;
     let stop = || shutdown.requested().is_some();
-    let (rec, outcome) = crate::fast::simulate_until(
-        sc,
-        cfg,
-        limit,
-        |t, rec| {
-            if let (Some(g), Some(st), Some(c)) = (rec.truth.last(), rec.states.last(), rec.commands.last()) {
-                tracing::debug!(
-                    t,
-                    truth = ?(g.pose.x, g.pose.y, g.pose.yaw),
-                    estimate = ?(st.pose.x, st.pose.y, st.pose.yaw),
-                    status = ?ipc_types::SolverStatus::from_u32(c.status),
-                    v = c.v_mps,
-                    omega = c.omega_radps,
-                    tracks = st.track_count,
-                    "fast run"
-                );
-            }
-            if !headless {
-                let (x, y) = rec.truth.last().map_or((0.0, 0.0), |g| (g.pose.x, g.pose.y));
-                eprint!("\r{} (fast) {t:>5.1}/{limit:.0} s simulated  robot ({x:>5.2}, {y:>5.2})   ", sc.name);
-            }
-        },
-        stop,
-    );
+    // Each core's lines into logs/, as the live services' are (issue 21: a fast run's
+    // logs/ was empty, and a halt's reason was nowhere but the report).
+    let logs = out.join("logs");
+    let cores = [
+        ("safenav_nmpc", "nmpc.log"),
+        ("safenav_ekf", "ekf.log"),
+        ("safenav_watchdog", "watchdog.log"),
+        ("safenav_base", "base.log"),
+        ("safenav_sim", "sim.log"),
+    ];
+    let (rec, outcome) = safenav_runtime::logging::to_files(&logs, &cores, || {
+        crate::fast::simulate_until(
+            sc,
+            cfg,
+            limit,
+            |t, rec| {
+                if let (Some(g), Some(st), Some(c)) = (rec.truth.last(), rec.states.last(), rec.commands.last()) {
+                    tracing::debug!(
+                        t,
+                        truth = ?(g.pose.x, g.pose.y, g.pose.yaw),
+                        estimate = ?(st.pose.x, st.pose.y, st.pose.yaw),
+                        status = ?ipc_types::SolverStatus::from_u32(c.status),
+                        v = c.v_mps,
+                        omega = c.omega_radps,
+                        tracks = st.track_count,
+                        "fast run"
+                    );
+                }
+                if !headless {
+                    let (x, y) = rec.truth.last().map_or((0.0, 0.0), |g| (g.pose.x, g.pose.y));
+                    eprint!("\r{} (fast) {t:>5.1}/{limit:.0} s simulated  robot ({x:>5.2}, {y:>5.2})   ", sc.name);
+                }
+            },
+            stop,
+        )
+    })
+    .map_err(|cause| crate::output::OutputError { path: logs.clone(), cause })?;
     if !headless {
         eprintln!();
     }
