@@ -49,13 +49,30 @@ pub fn posts(seed: u64) -> Vec<([f64; 2], f64)> {
 /// 8-connected grid search (5 cm cells) from start to goal through cells that keep
 /// [`KEEP_M`] from every post and from the arena's walls.
 pub fn path_exists(posts: &[([f64; 2], f64)]) -> bool {
+    path_keeping(posts, KEEP_M)
+}
+
+/// The field's room: the most clearance (m) a path from start to goal can keep from every
+/// post and wall (on the 5 cm grid, to 5 mm). A field is kept with room ≥ [`KEEP_M`]; one
+/// with room 0.53 m has a corridor a cell or two wide, one with 0.8 m a wide way.
+pub fn room(posts: &[([f64; 2], f64)]) -> f64 {
+    let (mut lo, mut hi) = (0.0, 2.0);
+    while hi - lo > 0.005 {
+        let mid = 0.5 * (lo + hi);
+        if path_keeping(posts, mid) { lo = mid } else { hi = mid }
+    }
+    lo
+}
+
+/// [`path_exists`] keeping `keep` (m) instead of [`KEEP_M`].
+fn path_keeping(posts: &[([f64; 2], f64)], keep: f64) -> bool {
     let h = 0.05;
     let (lo, hi) = ARENA;
     let (nx, ny) = (((hi[0] - lo[0]) / h) as usize + 1, ((hi[1] - lo[1]) / h) as usize + 1);
     let at = |i: usize, j: usize| [lo[0] + i as f64 * h, lo[1] + j as f64 * h];
     let free = |p: [f64; 2]| {
         let walls = (p[0] - lo[0]).min(hi[0] - p[0]).min(p[1] - lo[1]).min(hi[1] - p[1]);
-        walls >= KEEP_M && posts.iter().all(|&(c, r)| (p[0] - c[0]).hypot(p[1] - c[1]) - r >= KEEP_M)
+        walls >= keep && posts.iter().all(|&(c, r)| (p[0] - c[0]).hypot(p[1] - c[1]) - r >= keep)
     };
     let cell = |p: [f64; 2]| (((p[0] - lo[0]) / h).round() as usize, ((p[1] - lo[1]) / h).round() as usize);
     let (start, goal) = (cell(START), cell(GOAL));
@@ -112,6 +129,8 @@ pub struct FieldResult {
     /// Least true clearance (robot centre to the nearest surface, m).
     pub clearance_m: f64,
     pub halts: usize,
+    /// The field's [`room`].
+    pub room_m: f64,
 }
 
 impl FieldResult {
@@ -134,6 +153,7 @@ pub fn drive(seed: u64, limit_s: f64) -> Result<FieldResult, String> {
         collisions: evaluate::collisions(&clearance, sc.robot.radius_m),
         clearance_m: clearance.iter().copied().fold(f64::INFINITY, f64::min),
         halts: crate::run::halts(&rec.safety),
+        room_m: room(&posts(seed)),
     })
 }
 
@@ -150,7 +170,22 @@ pub struct Summary {
     pub below_tolerated: Vec<u64>,
     pub below_0_48: Vec<u64>,
     pub halts: usize,
+    /// Fields and goals reached by the fields' [`room`]: whether the misses are the
+    /// corridors a cell or two wide or the wide ways too.
+    pub by_room: Vec<RoomBin>,
 }
+
+/// Fields whose [`room`] is in `[from_m, to_m)`, and how many of them were reached.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct RoomBin {
+    pub from_m: f64,
+    pub to_m: Option<f64>,
+    pub fields: usize,
+    pub reached: usize,
+}
+
+/// The room bins' lower edges (m); the last bin is open.
+const ROOM_EDGES: [f64; 4] = [KEEP_M, 0.55, 0.6, 0.7];
 
 /// The battery's summary over `results`.
 pub fn summary(results: &[FieldResult]) -> Summary {
@@ -165,7 +200,29 @@ pub fn summary(results: &[FieldResult]) -> Summary {
         below_tolerated: below(TOLERATED_M),
         below_0_48: below(0.48),
         halts: results.iter().map(|r| r.halts).sum(),
+        by_room: ROOM_EDGES
+            .iter()
+            .enumerate()
+            .map(|(i, &from_m)| {
+                let to_m = ROOM_EDGES.get(i + 1).copied();
+                let inside: Vec<_> = results
+                    .iter()
+                    .filter(|r| (i == 0 || r.room_m >= from_m) && to_m.is_none_or(|t| r.room_m < t))
+                    .collect();
+                RoomBin { from_m, to_m, fields: inside.len(), reached: inside.iter().filter(|r| r.reached).count() }
+            })
+            .collect(),
     }
+}
+
+/// Goals reached by room, as battery.md shows them.
+fn room_table(bins: &[RoomBin]) -> String {
+    let mut t = "| room (the most clearance a path can keep) | fields | reached |\n| --- | --- | --- |\n".to_owned();
+    for b in bins {
+        let range = b.to_m.map_or(format!("≥ {:.2} m", b.from_m), |to| format!("{:.2}–{to:.2} m", b.from_m));
+        t += &format!("| {range} | {} | {} |\n", b.fields, b.reached);
+    }
+    t
 }
 
 fn markdown(results: &[FieldResult], s: &Summary, limit_s: f64) -> String {
@@ -173,7 +230,8 @@ fn markdown(results: &[FieldResult], s: &Summary, limit_s: f64) -> String {
         "# Post-field battery\n\n{} fields of 8 posts (each with a path keeping {KEEP_M} m), fast mode, {limit_s} s each.\n\n\
          | reached | touched | least clearance | below {TOLERATED_M} m | below 0.48 m | halts |\n| --- | --- | --- | --- | --- | --- |\n\
          | {} / {} | {} | {:.3} m (field {}) | {} | {} | {} |\n\n\
-         | field | goal | time (s) | collisions | clearance (m) | halts |\n| --- | --- | --- | --- | --- | --- |\n",
+         {}\n\
+         | field | room (m) | goal | time (s) | collisions | clearance (m) | halts |\n| --- | --- | --- | --- | --- | --- | --- |\n",
         s.fields,
         s.reached,
         s.fields,
@@ -183,11 +241,13 @@ fn markdown(results: &[FieldResult], s: &Summary, limit_s: f64) -> String {
         s.below_tolerated.len(),
         s.below_0_48.len(),
         s.halts,
+        room_table(&s.by_room),
     );
     for r in results {
         md += &format!(
-            "| {} | {} | {} | {} | {:.3} | {} |\n",
+            "| {} | {:.3} | {} | {} | {} | {:.3} | {} |\n",
             r.seed,
+            r.room_m,
             if r.reached { "reached" } else { "not reached" },
             r.time_to_goal_s.map_or("–".to_string(), |t| format!("{t:.1}")),
             r.collisions,
@@ -252,7 +312,7 @@ pub fn run(args: &BatteryArgs) -> Result<i32, Box<dyn std::error::Error>> {
         "summary": serde_json::to_value(&s)?,
         "runs": results.iter().map(|r| json!({
             "seed": r.seed, "reached": r.reached, "time_to_goal_s": r.time_to_goal_s,
-            "collisions": r.collisions, "clearance_m": r.clearance_m, "halts": r.halts,
+            "collisions": r.collisions, "clearance_m": r.clearance_m, "halts": r.halts, "room_m": r.room_m,
         })).collect::<Vec<_>>(),
     });
     crate::output::write(&out.join("battery.json"), serde_json::to_string_pretty(&report)?)?;
@@ -287,6 +347,20 @@ pub fn field_path(out: &Path, seed: u64) -> PathBuf {
 mod tests {
     use super::*;
 
+    /// The room is the path's bottleneck: one post on the line leaves the way round it at
+    /// the arena's half-width less the post; two posts 1.4 m apart across the line leave
+    /// the gap's half, 0.45 m, below KEEP_M, so the room is the way round both.
+    #[test]
+    fn the_room_is_the_clearance_of_the_widest_way() {
+        let one = room(&[([2.0, 0.0], 0.3)]);
+        // Round the post at y = ±1.15 keeps 0.85 m from it and from the wall at ±2.
+        assert!((one - 0.85).abs() < 0.05, "{one}");
+        let gate = [([2.0, 0.7], 0.25), ([2.0, -0.7], 0.25)];
+        let r = room(&gate);
+        assert!((0.40..0.6).contains(&r), "{r}");
+        assert!(path_exists(&[([2.0, 0.0], 0.3)]) && room(&posts(1)) >= KEEP_M - 0.005);
+    }
+
     #[test]
     fn the_grid_check_finds_a_way_round_one_post_and_none_through_a_wall_of_them() {
         assert!(path_exists(&[([2.0, 0.0], 0.3)]));
@@ -306,6 +380,7 @@ mod tests {
             collisions: 0,
             clearance_m: 0.5,
             halts: 0,
+            room_m: 0.6,
         };
         assert_eq!(verdict(&[ok]), exit::OK);
         let close = FieldResult { seed: 2, clearance_m: 0.46, reached: false, ..ok };
