@@ -654,8 +654,14 @@ pub struct Tracker {
 const RADAR_BORN_RADIUS_M: f64 = 0.1;
 
 /// An echo this close (m) to a confirmed track's surface, in the cone, is that track's
-/// even outside its gate.
+/// even outside its gate ...
 const NEAR_TRACK_M: f64 = 0.25;
+/// ... unless it is more than this (m) nearer than that surface: the radar ranges the
+/// nearest thing in its cone, so an echo well short of a known obstacle is something else,
+/// in front of it. (A post in the blanked sector 0.2 m nearer than a post the LiDAR tracked
+/// had its echoes taken for the far one's, and the robot drove to 0.37 m of it unseen.) A
+/// track whose radius is a little small, or a post seen partly, stays within it.
+const NEARER_THAN_TRACK_M: f64 = 0.10;
 
 /// A particle this close to a confirmed track's surface or to a wall point (m) is what
 /// that track or wall already represents.
@@ -970,7 +976,8 @@ impl Tracker {
         self.tracks.iter().filter(|t| t.confirmed()).any(|t| {
             let d = dist(t.center(), [sensor.x, sensor.y]);
             let half = (t.radius / d.max(1e-6)).min(1.0).asin();
-            in_cone(t.center(), sensor, fov, half + 0.1) && (rho - (d - t.radius)).abs() < NEAR_TRACK_M
+            let off = rho - (d - t.radius);
+            in_cone(t.center(), sensor, fov, half + 0.1) && off > -NEARER_THAN_TRACK_M && off < NEAR_TRACK_M
         })
     }
 
@@ -1358,6 +1365,25 @@ mod tests {
         let mut hidden = tracker_with_person(at);
         hidden.predict(2.0);
         assert_eq!(hidden.update_radar(&[rho], &radar, fov, (0.1, 3.0)), 1, "a hidden track takes ranges within 0.3 m");
+    }
+
+    /// An echo 0.2 m short of a tracked person's surface, in the cone, is something in front
+    /// of them: it starts a range-only obstacle instead of being taken for the person's (the
+    /// robot drove to 0.37 m of a post in the blanked sector whose echoes went to a post
+    /// behind it). One 5 cm short is the person's.
+    #[test]
+    fn an_echo_well_short_of_a_track_is_an_obstacle_in_front_of_it() {
+        let radar = Pose2D { x: 0.0, y: 0.0, yaw: 0.3 };
+        let fov = 65f64.to_radians();
+        let at: [f64; 2] = [1.5, 0.5];
+        let surface = at[0].hypot(at[1]) - 0.2;
+        for (short, arc) in [(0.2, true), (0.05, false)] {
+            let mut tr = tracker_with_person(at);
+            tr.predict(1.2);
+            tr.update_radar(&[surface - short], &radar, fov, (0.1, 3.0));
+            assert_eq!(!tr.range_only.hypotheses().is_empty(), arc, "{short} m short of the track");
+            assert!(dist(tr.tracks[0].center(), at) < 0.06, "the track stays where the LiDAR put it");
+        }
     }
 
     /// A wall seen up to the sector's edge runs on into it: the radar's echo off that
