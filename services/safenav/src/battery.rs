@@ -292,10 +292,9 @@ pub fn run(args: &BatteryArgs) -> Result<i32, Box<dyn std::error::Error>> {
         eprintln!("safenav: --first-seed {} + --fields {} overflows", args.first_seed, args.fields);
         return Ok(exit::USAGE);
     };
-    let jobs = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
+    let jobs = crate::pool::jobs(args.jobs);
     // The output folder first: one that cannot be made is refused before minutes of runs.
-    let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/battery-{stamp}")));
+    let out = crate::output::folder(args.out.as_deref(), "battery");
     crate::output::create_dir(&out)?;
     crate::output::create_dir(&out.join("fields"))?;
     let seeds: Vec<u64> = (args.first_seed..=last).collect();

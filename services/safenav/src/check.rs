@@ -117,9 +117,8 @@ pub fn run(args: &CheckArgs) -> Result<i32, Box<dyn std::error::Error>> {
             }
         }
     }
-    let jobs = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
-    let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/check-{stamp}")));
+    let jobs = crate::pool::jobs(args.jobs);
+    let out = crate::output::folder(args.out.as_deref(), "check");
     crate::output::create_dir(&out)?;
     let progress = (!args.headless).then_some(crate::pool::Progress { label: "check", unit: "scenarios" });
     let results = crate::pool::run_indexed(scenarios.len(), jobs, progress, "a scenario's run panicked", |i| {

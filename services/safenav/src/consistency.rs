@@ -258,10 +258,9 @@ pub fn run(args: &ConsistencyArgs) -> Result<i32, Box<dyn std::error::Error>> {
         },
     };
     let seeds = [args.first_seed, args.first_seed + args.runs as u64 - 1];
-    let jobs = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
+    let jobs = crate::pool::jobs(args.jobs);
     // The output folder first: one that cannot be made is refused before minutes of runs.
-    let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/consistency-{}-{stamp}", sc.name)));
+    let out = crate::output::folder(args.out.as_deref(), &format!("consistency-{}", sc.name));
     crate::output::create_dir(&out)?;
     let runs = simulate_seeds(&sc, ekf.as_ref(), limit, seeds[0], args.runs, jobs, !args.headless)?;
     let Some(mc) = monte_carlo(&runs) else {
@@ -289,7 +288,7 @@ pub fn for_report(sc: &Scenario, runs: usize, out: &Path) -> serde_json::Value {
     if runs < 2 {
         return serde_json::Value::Null;
     }
-    let jobs = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let jobs = crate::pool::jobs(None);
     let started = std::time::Instant::now();
     let samples = match simulate_seeds(sc, None, sc.duration_s, 1, runs, jobs, false) {
         Ok(s) => s,

@@ -799,8 +799,7 @@ pub fn run(args: &FaultsArgs, shutdown: &Shutdown) -> Result<i32, Box<dyn std::e
         eprintln!("safenav faults: --soak-window must be a number of seconds > 0");
         return Ok(exit::CONFIG);
     }
-    let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/faults-{stamp}")));
+    let out = crate::output::folder(args.out.as_deref(), "faults");
     crate::output::create_dir(&out)?;
     let quiet = args.json || args.headless;
     let total: f64 = runs.iter().map(|r| r.duration_s).sum();

@@ -27,6 +27,14 @@ fn named(path: &Path) -> impl FnOnce(std::io::Error) -> OutputError + '_ {
     move |cause| OutputError { path: path.to_path_buf(), cause }
 }
 
+/// The output folder a command was given, or `runs/NAME-UNIXTIME` (seconds).
+pub fn folder(given: Option<&Path>, name: &str) -> PathBuf {
+    given.map(Path::to_path_buf).unwrap_or_else(|| {
+        let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+        PathBuf::from(format!("runs/{name}-{stamp}"))
+    })
+}
+
 /// `create_dir_all`, naming the folder on failure.
 pub fn create_dir(path: &Path) -> Result<(), OutputError> {
     std::fs::create_dir_all(path).map_err(named(path))

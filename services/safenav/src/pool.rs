@@ -3,6 +3,11 @@
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 
+/// Runs at once: `requested`, or the machine's cores; at least 1.
+pub fn jobs(requested: Option<usize>) -> usize {
+    requested.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1)
+}
+
 /// A progress line on stderr: `"\r{label}: {done}/{count} {unit}   "` after each run.
 pub struct Progress<'a> {
     pub label: &'a str,

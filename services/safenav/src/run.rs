@@ -239,8 +239,7 @@ pub fn execute(args: &RunArgs, shutdown: &Shutdown) -> Result<Executed, Box<dyn 
     if let Some(w) = crate::coverage::warning(&layout) {
         tracing::warn!(scenario = %scenario.name, "sensor coverage: {w}");
     }
-    let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/{}-{stamp}", scenario.name)));
+    let out = crate::output::folder(args.out.as_deref(), &scenario.name);
     let (logs, cfg_dir, dev) = (out.join("logs"), out.join("config"), out.join("dev"));
     for d in [&logs, &cfg_dir, &dev] {
         crate::output::create_dir(d)?;
