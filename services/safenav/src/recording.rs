@@ -449,8 +449,35 @@ fn push<M: FromJson>(list: &mut Vec<Entry<M>>, msg: &mcap::Message<'_>, path: &P
 }
 
 /// Reads a recording made by [`Recorder`] back into the messages.
+/// The largest recording read (4 GiB): a run's recording grows by about 0.7 MB per
+/// simulated second (31 MB for the 45 s experiment), so this is well over an hour of run;
+/// the whole file is decoded in memory.
+pub const MAX_RECORDING_BYTES: u64 = 4 << 30;
+
+/// A file of at most `max` bytes, read whole. Anything but a regular file (a FIFO would
+/// block until a writer came, `/dev/zero` never ends) is refused before it is opened, and
+/// a longer file before it is read (issue 19: no input without a size cap).
+fn read_capped(path: &Path, max: u64) -> std::io::Result<Vec<u8>> {
+    use std::io::{Error, ErrorKind, Read};
+    let meta = std::fs::metadata(path)?;
+    if !meta.is_file() {
+        return Err(Error::new(ErrorKind::InvalidInput, "not a regular file: refused"));
+    }
+    let too_long = || Error::new(ErrorKind::InvalidData, format!("longer than the {max}-byte limit: refused"));
+    if meta.len() > max {
+        return Err(too_long());
+    }
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    std::fs::File::open(path)?.take(max + 1).read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > max {
+        return Err(too_long());
+    }
+    Ok(bytes)
+}
+
 pub fn read(path: &Path) -> Result<Recorded, RecordingError> {
-    let bytes = std::fs::read(path).map_err(|source| RecordingError::Io { path: path.to_path_buf(), source })?;
+    let io = |source| RecordingError::Io { path: path.to_path_buf(), source };
+    let bytes = read_capped(path, MAX_RECORDING_BYTES).map_err(io)?;
     let mc = |source| RecordingError::Mcap { path: path.to_path_buf(), source };
     let mut out = Recorded::default();
     for msg in mcap::MessageStream::new(&bytes).map_err(mc)? {
@@ -501,6 +528,31 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("safenav-recording-{}-{name}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         dir.join("recording.mcap")
+    }
+
+    /// A FIFO, a device and a file past the cap are refused by name before a byte is read
+    /// (a FIFO blocked the replay until a writer came; a sparse 4 GiB file would have been
+    /// read whole).
+    #[test]
+    fn a_recording_that_is_no_file_or_too_long_is_refused_unread() {
+        let fifo = temp("fifo");
+        let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+        // SAFETY: mkfifo(3) on a path in this test's own temporary folder.
+        assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+        let long = temp("long");
+        std::fs::File::create(&long).unwrap().set_len(MAX_RECORDING_BYTES + 1).unwrap();
+        for (path, why) in [
+            (fifo.as_path(), "not a regular file"),
+            (Path::new("/dev/zero"), "not a regular file"),
+            (long.as_path(), "limit"),
+        ] {
+            let Err(e) = read(path) else { panic!("{} was read", path.display()) };
+            let e = e.to_string();
+            assert!(e.contains(&path.display().to_string()) && e.contains(why), "{e}");
+        }
+        for p in [fifo, long] {
+            std::fs::remove_dir_all(p.parent().unwrap()).unwrap();
+        }
     }
 
     #[test]
