@@ -52,10 +52,16 @@ pub fn load<T: Config>(path: Option<&Path>) -> Result<T, ConfigError> {
 /// The largest config or scenario file read (1 MiB; the shipped ones are under 10 KiB).
 pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
 
-/// Reads a text file of at most `max_bytes`. Anything but a regular file (a FIFO, which
-/// would block until a writer came; `/dev/zero`, which never ends; a directory) is refused
-/// before it is opened, and a longer file is refused instead of read into memory.
+/// Reads a text file of at most `max_bytes`: [`read_capped_bytes`], as UTF-8.
 pub fn read_capped(path: &Path, max_bytes: u64) -> std::io::Result<String> {
+    String::from_utf8(read_capped_bytes(path, max_bytes)?)
+        .map_err(|_| std::io::Error::new(std::io::ErrorKind::InvalidData, "stream did not contain valid UTF-8"))
+}
+
+/// Reads a file of at most `max_bytes`. Anything but a regular file (a FIFO, which would
+/// block until a writer came; `/dev/zero`, which never ends; a directory) is refused before
+/// it is opened, and a longer file is refused instead of read into memory.
+pub fn read_capped_bytes(path: &Path, max_bytes: u64) -> std::io::Result<Vec<u8>> {
     use std::io::{Error, ErrorKind, Read};
     let meta = std::fs::metadata(path)?;
     if !meta.is_file() {
@@ -66,12 +72,12 @@ pub fn read_capped(path: &Path, max_bytes: u64) -> std::io::Result<String> {
     if meta.len() > max_bytes {
         return Err(too_long());
     }
-    let mut text = String::new();
-    std::fs::File::open(path)?.take(max_bytes + 1).read_to_string(&mut text)?;
-    if text.len() as u64 > max_bytes {
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    std::fs::File::open(path)?.take(max_bytes + 1).read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > max_bytes {
         return Err(too_long());
     }
-    Ok(text)
+    Ok(bytes)
 }
 
 /// Parses `text` (whose origin, for messages, is `file`) and validates it.

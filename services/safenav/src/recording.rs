@@ -448,36 +448,17 @@ fn push<M: FromJson>(list: &mut Vec<Entry<M>>, msg: &mcap::Message<'_>, path: &P
     Ok(index)
 }
 
-/// Reads a recording made by [`Recorder`] back into the messages.
 /// The largest recording read (4 GiB): a run's recording grows by about 0.7 MB per
 /// simulated second (31 MB for the 45 s experiment), so this is well over an hour of run;
 /// the whole file is decoded in memory.
 pub const MAX_RECORDING_BYTES: u64 = 4 << 30;
 
-/// A file of at most `max` bytes, read whole. Anything but a regular file (a FIFO would
-/// block until a writer came, `/dev/zero` never ends) is refused before it is opened, and
-/// a longer file before it is read (issue 19: no input without a size cap).
-fn read_capped(path: &Path, max: u64) -> std::io::Result<Vec<u8>> {
-    use std::io::{Error, ErrorKind, Read};
-    let meta = std::fs::metadata(path)?;
-    if !meta.is_file() {
-        return Err(Error::new(ErrorKind::InvalidInput, "not a regular file: refused"));
-    }
-    let too_long = || Error::new(ErrorKind::InvalidData, format!("longer than the {max}-byte limit: refused"));
-    if meta.len() > max {
-        return Err(too_long());
-    }
-    let mut bytes = Vec::with_capacity(meta.len() as usize);
-    std::fs::File::open(path)?.take(max + 1).read_to_end(&mut bytes)?;
-    if bytes.len() as u64 > max {
-        return Err(too_long());
-    }
-    Ok(bytes)
-}
-
+/// Reads a recording made by [`Recorder`] back into the messages: a regular file of at most
+/// [`MAX_RECORDING_BYTES`] (a FIFO or a device is refused before it is opened, a longer
+/// file before it is read).
 pub fn read(path: &Path) -> Result<Recorded, RecordingError> {
     let io = |source| RecordingError::Io { path: path.to_path_buf(), source };
-    let bytes = read_capped(path, MAX_RECORDING_BYTES).map_err(io)?;
+    let bytes = safenav_runtime::config::read_capped_bytes(path, MAX_RECORDING_BYTES).map_err(io)?;
     let mc = |source| RecordingError::Mcap { path: path.to_path_buf(), source };
     let mut out = Recorded::default();
     for msg in mcap::MessageStream::new(&bytes).map_err(mc)? {
