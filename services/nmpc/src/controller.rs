@@ -80,11 +80,6 @@ struct Routed {
     age: u32,
 }
 
-/// How a halt's message starts, by its reason.
-pub fn halt_label(r: HaltReason) -> &'static str {
-    r.label()
-}
-
 /// Progress along the path (m) that counts as getting on ...
 const PROGRESS_M: f64 = 0.05;
 /// ... and how long without it (s) before the route planner is asked.
@@ -391,7 +386,7 @@ impl Controller {
                     start.elapsed(),
                     format!(
                         "{}: the goal is within d_safe of an obstacle; stopped at the nearest point reachable, {d:.2} m from it",
-                        halt_label(HaltReason::GoalOccupied)
+                        HaltReason::GoalOccupied.label()
                     ),
                 );
             }
@@ -459,7 +454,7 @@ impl Controller {
                         ),
                     )
                 };
-                return halt(reason, start.elapsed(), format!("{}: {why}", halt_label(reason)));
+                return halt(reason, start.elapsed(), format!("{}: {why}", reason.label()));
             }
             Plan::Ready { changed, .. } => changed || rerouted,
         };
@@ -582,7 +577,7 @@ impl Controller {
                 self.warm_valid = false;
                 let mut c = if s.status == SqpStatus::Infeasible {
                     // A route exists, but no motion within the limits keeps d_safe now.
-                    halt(HaltReason::Cornered, elapsed, format!("{}: {}", halt_label(HaltReason::Cornered), s.message))
+                    halt(HaltReason::Cornered, elapsed, format!("{}: {}", HaltReason::Cornered.label(), s.message))
                 } else {
                     stop(SolverStatus::Failed, elapsed, s.message.clone())
                 };

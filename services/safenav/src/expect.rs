@@ -102,6 +102,17 @@ pub fn check(e: &ExpectSection, report: &Value) -> Vec<Verdict> {
     out
 }
 
+/// The expectations of a report (`report["expectations"]`) that did not pass, each as
+/// `key (wanted W, got G)`.
+pub fn failures(report: &Value) -> Vec<String> {
+    let verdicts = report["expectations"].as_array().map(Vec::as_slice).unwrap_or_default();
+    verdicts
+        .iter()
+        .filter(|v| v["pass"] != true)
+        .map(|v| format!("{} (wanted {}, got {})", v["key"].as_str().unwrap_or("?"), v["want"], v["got"]))
+        .collect()
+}
+
 /// The expectations of a report (`report["expectations"]`, [`Verdict`]s) as report.md
 /// shows them; nothing when there are none.
 pub fn markdown(verdicts: &Value) -> String {

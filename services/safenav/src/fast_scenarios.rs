@@ -47,7 +47,8 @@ fn run(name: &str, limit_s: Option<f64>) -> Run {
     let (rec, outcome) = simulate(&sc, cfg, limit_s.unwrap_or(sc.duration_s), |_, _| {});
     if limit_s.is_none() {
         let report = crate::run::build_report(&sc, &rec, &outcome, &Default::default(), &[]);
-        let failed: Vec<_> = report["expectations"].as_array().unwrap().iter().filter(|v| v["pass"] != true).collect();
+        assert!(report["expectations"].is_array(), "{name}: the report judged no expectations");
+        let failed = crate::expect::failures(&report);
         assert!(failed.is_empty(), "{name}: expectations of its [expect] section failed: {failed:?}");
     }
     let clearance: Vec<f64> = rec.truth.iter().map(|t| t.min_range_m).collect();

@@ -367,22 +367,18 @@ pub fn execute(args: &RunArgs, shutdown: &Shutdown) -> Result<Executed, Box<dyn 
 fn exit_code(report: &serde_json::Value, outcome: &Outcome) -> i32 {
     // A check the report lacks (a fast run has only collisions) counts as passed.
     let found = crate::checks::safety_findings(report, false);
-    let expectations = report["expectations"].as_array().map(Vec::as_slice).unwrap_or_default();
-    let failed: Vec<String> = expectations
-        .iter()
-        .filter(|v| v["pass"] != true)
-        .map(|v| format!("{} (wanted {}, got {})", v["key"].as_str().unwrap_or("?"), v["want"], v["got"]))
-        .collect();
+    let expectations = report["expectations"].as_array().map_or(0, Vec::len);
+    let failed = crate::expect::failures(report);
     if !found.is_empty() {
         eprintln!("safenav: the run was unsafe: {}", found.join("; "));
         exit::UNSAFE
     } else if outcome.interrupted {
         exit::OK
-    } else if !expectations.is_empty() {
+    } else if expectations > 0 {
         if failed.is_empty() {
             exit::OK
         } else {
-            eprintln!("safenav: {} of {} expectations failed: {}", failed.len(), expectations.len(), failed.join("; "));
+            eprintln!("safenav: {} of {expectations} expectations failed: {}", failed.len(), failed.join("; "));
             exit::FAILURE
         }
     } else if outcome.reached {
@@ -873,7 +869,7 @@ pub fn halt_episodes(rec: &Record) -> Vec<serde_json::Value> {
 }
 
 fn episode(t0: f64, t1: Option<f64>, reason: u32) -> serde_json::Value {
-    let reason = ipc_types::HaltReason::from_u32(reason).map_or("unknown", |r| safenav_nmpc::controller::halt_label(r));
+    let reason = ipc_types::HaltReason::from_u32(reason).map_or("unknown", ipc_types::HaltReason::label);
     json!({"start_s": t0, "end_s": t1, "duration_s": t1.map(|t| t - t0), "reason": reason})
 }
 
