@@ -100,6 +100,11 @@ fn path_keeping(posts: &[([f64; 2], f64)], keep: f64) -> bool {
 
 /// The field as a scenario file's text.
 pub fn scenario_text(seed: u64) -> String {
+    text_of(seed, &posts(seed))
+}
+
+/// Field `seed` with its `posts` as a scenario file's text.
+fn text_of(seed: u64, posts: &[([f64; 2], f64)]) -> String {
     let (lo, hi) = ARENA;
     let mut s = format!(
         "name = \"post-field-{seed}\"\ndescription = \"8 random posts, seed {seed}\"\nduration_s = 120.0\n\
@@ -107,15 +112,15 @@ pub fn scenario_text(seed: u64) -> String {
          reference_speed_mps = 0.15\n\n[arena]\nmin = [{:?}, {:?}]\nmax = [{:?}, {:?}]\n",
         START[0], START[1], GOAL[0], GOAL[1], lo[0], lo[1], hi[0], hi[1]
     );
-    for (c, r) in posts(seed) {
+    for &(c, r) in posts {
         s += &format!("\n[[obstacles]]\nshape = \"circle\"\ncenter = [{:.3}, {:.3}]\nradius_m = {r:.3}\n", c[0], c[1]);
     }
     s
 }
 
-/// Field `seed` as a scenario.
-pub fn scenario(seed: u64) -> Result<Scenario, String> {
-    let text = scenario_text(seed);
+/// Field `seed` with its `posts` as a scenario.
+fn parsed(seed: u64, posts: &[([f64; 2], f64)]) -> Result<Scenario, String> {
+    let text = text_of(seed, posts);
     safenav_runtime::config::parse(&text, &PathBuf::from(format!("post-field-{seed}.toml"))).map_err(|e| e.to_string())
 }
 
@@ -142,7 +147,8 @@ impl FieldResult {
 
 /// Field `seed` in fast mode for `limit_s` simulated seconds at most.
 pub fn drive(seed: u64, limit_s: f64) -> Result<FieldResult, String> {
-    let sc = scenario(seed)?;
+    let posts = posts(seed);
+    let sc = parsed(seed, &posts)?;
     let cfg = crate::fast::Configs::for_scenario(&sc).map_err(|e| e.to_string())?;
     let (rec, outcome) = crate::fast::simulate(&sc, cfg, limit_s, |_, _| {});
     let clearance: Vec<f64> = rec.truth.iter().map(|t| t.min_range_m).collect();
@@ -153,7 +159,7 @@ pub fn drive(seed: u64, limit_s: f64) -> Result<FieldResult, String> {
         collisions: evaluate::collisions(&clearance, sc.robot.radius_m),
         clearance_m: clearance.iter().copied().fold(f64::INFINITY, f64::min),
         halts: crate::run::halts(&rec.safety),
-        room_m: room(&posts(seed)),
+        room_m: room(&posts),
     })
 }
 
@@ -205,6 +211,8 @@ pub fn summary(results: &[FieldResult]) -> Summary {
             .enumerate()
             .map(|(i, &from_m)| {
                 let to_m = ROOM_EDGES.get(i + 1).copied();
+                // The first bin takes every kept field: the bisection's 5 mm can put a room
+                // just under KEEP_M.
                 let inside: Vec<_> = results
                     .iter()
                     .filter(|r| (i == 0 || r.room_m >= from_m) && to_m.is_none_or(|t| r.room_m < t))

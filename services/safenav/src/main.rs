@@ -359,7 +359,7 @@ fn topics(ipc: &Ipc, shutdown: &Shutdown, window: f64, json: bool) -> Result<i32
             .map(|((t, p), c)| {
                 serde_json::json!({
                     "topic": t.name, "short": t.short, "type": t.type_name, "size_bytes": t.size,
-                    "publishers": p.publishers, "subscribers": p.subscribers,
+                    "publishers": p.publisher_nodes.len(), "subscribers": p.subscribers,
                     "published_by": who(p),
                     "rate_hz": *c as f64 / secs,
                 })
@@ -387,7 +387,7 @@ fn topics(ipc: &Ipc, shutdown: &Shutdown, window: f64, json: bool) -> Result<i32
                 t.name,
                 t.type_name,
                 t.size,
-                p.publishers,
+                p.publisher_nodes.len(),
                 p.subscribers,
                 *c as f64 / secs,
                 who(p).join(", ")

@@ -39,13 +39,12 @@ pub fn open(ipc: &Ipc, name: &str) -> Option<Result<Box<dyn Tap>, IpcError>> {
     ipc_types::with_topic!(info.short, M => typed::<M>(ipc))?.into()
 }
 
-/// A topic's ports: how many publishers and subscribers, and the node ids (as
-/// `UniqueNodeId` displays them) of the publishers.
+/// A topic's ports: the node id (as `UniqueNodeId` displays it) of each publisher, and how
+/// many subscribers.
 #[derive(Debug, Clone, Default)]
 pub struct Ports {
-    pub publishers: usize,
-    pub subscribers: usize,
     pub publisher_nodes: Vec<String>,
+    pub subscribers: usize,
 }
 
 /// Whether the topic exists, and its ports (without creating it).
@@ -60,7 +59,7 @@ pub fn ports(ipc: &Ipc, info: &TopicInfo) -> Option<Ports> {
             publisher_nodes.push(p.node_id.to_string());
             CallbackProgression::Continue
         });
-        Some(Ports { publishers: d.number_of_publishers(), subscribers: d.number_of_subscribers(), publisher_nodes })
+        Some(Ports { publisher_nodes, subscribers: d.number_of_subscribers() })
     }
     ipc_types::with_topic!(info.short, M => probe::<M>(ipc)).flatten()
 }
